@@ -98,3 +98,65 @@ def test_both_controllers_write_the_simulation_report_from_the_bags(ros_env, tmp
         assert bags[controller]['params_status'] == 'exact'
         assert not [n for n in bags[controller]['notes'] if 'not recorded' in n or 'assumed' in n]
     assert meta['gains']['hash'] == report['results']['lqr'].plan.gains_meta['sha256']
+
+
+def _raw_messages(bag) -> dict[str, list[tuple[int, bytes]]]:
+    from rosbags.highlevel import AnyReader
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with AnyReader([bag]) as reader:
+        for conn, log_ns, data in reader.messages():
+            out.setdefault(conn.topic, []).append((log_ns, bytes(data)))
+    return out
+
+
+def test_single_process_recorder_tap_records_the_same_bytes_as_a_dds_subscription(ros_env, tmp_path):
+    """--single-process hands the recorder the publishers' bytes: the bag equals a DDS-fed one."""
+    tapped = run_graph_single_process(GraphConfig(out=tmp_path / 'tap', controller='lqr',
+                                                  duration=0.2, env=ros_env))
+    subscribed = run_graph_single_process(
+        GraphConfig(out=tmp_path / 'dds', controller='lqr', duration=0.2, env=ros_env,
+                    gains=tapped.plan.gains_path), tap=False)
+    a, b = _raw_messages(tapped.bag_path), _raw_messages(subscribed.bag_path)
+    assert sorted(a) == sorted(b) and len(a['/tankcar/state']) == 201
+    for topic in a:
+        if topic == '/diagnostics':  # wall-clock stamps inside: compare the count only
+            assert len(a[topic]) == len(b[topic]) >= 1
+            continue
+        assert [d for _, d in a[topic]] == [d for _, d in b[topic]], topic
+        times = [t for t, _ in a[topic]]
+        assert all(t1 > t0 for t0, t1 in zip(times, times[1:])), f'{topic}: log times not increasing'
+
+
+def test_tapped_publisher_counts_the_tap_and_refuses_unrecorded_topics(ros_env, tmp_path):
+    import rclpy
+    from rclpy.node import Node
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_msgs.msg import String
+
+    from tankcar_sim.bag import BagError
+    from tankcar_sim.graph import TappedPublisher, tap_recorder
+    from tankcar_sim.nodes.recorder import make_recorder_class
+    rclpy.init(args=['--ros-args', '-p', f'output:={tmp_path / "bag"}',
+                     '-p', 'topics:=["/diagnostics"]'])
+    try:
+        recorder = make_recorder_class()()
+        with pytest.raises(BagError, match="'/tankcar/state' is not recorded"):
+            recorder.tap('/tankcar/state')
+        # nodes' publishers of recorded topics are wrapped, others left alone
+        other = Node('talker')
+        other.diag_pub = other.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        other.chat_pub = other.create_publisher(String, '/chatter', 10)
+        assert tap_recorder({'talker': other}, recorder) == {'talker': ['/diagnostics']}
+        assert isinstance(other.diag_pub, TappedPublisher)
+        assert not isinstance(other.chat_pub, TappedPublisher)
+        assert other.diag_pub.get_subscription_count() == 1  # the tap; no DDS subscriber
+        assert other.diag_pub.topic_name == '/diagnostics'
+        # typed messages are serialised for DDS and the tap alike
+        other.diag_pub.publish(DiagnosticArray(status=[DiagnosticStatus(name='typed')]))
+        assert recorder.take_pending() == 1
+        counts = recorder.close()
+        assert counts['/diagnostics'] == 1
+        other.destroy_node()
+        recorder.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -188,9 +188,10 @@ class JackActuator:
             self.n_rejected += int(bad.sum())
             c = np.where(bad, prev, c)
         f = self.a * prev + self.b * c
+        # np.minimum(np.maximum(.)) is np.clip's result (lo <= hi, no NaN here) at ~1/3 of its cost
         if self.max_delta < math.inf:
-            f = np.clip(f, prev - self.max_delta, prev + self.max_delta)
+            f = np.minimum(np.maximum(f, prev - self.max_delta), prev + self.max_delta)
         if self.params.force_limit < math.inf:
-            f = np.clip(f, -self.params.force_limit, self.params.force_limit)
+            f = np.minimum(np.maximum(f, -self.params.force_limit), self.params.force_limit)
         self._force = f
         return f.copy()

@@ -7,7 +7,8 @@ plant. It shows progress, stops the nodes cleanly when the plant has
 finished (SIGINT, then SIGTERM, then SIGKILL), and raises :class:`GraphError`
 naming the node when one fails. :func:`run_graph_single_process` runs the
 same nodes in this process, one spin loop (:class:`tankcar_sim.nodes.common.LeanExecutor`)
-over all of them -- for speed; the messages still go through DDS.
+over all of them -- for speed; the messages between the nodes still go
+through DDS, the recorder takes them from the publishing calls.
 
 Every node gets its parameters from a ROS params file written into
 ``<out>/params/<node>.yaml``; the vehicle YAML of the offline CLI is passed
@@ -736,6 +737,74 @@ def published_counts(stats: Mapping[str, Any]) -> dict[str, int]:
 RECORDER_TAKE_PERIOD = 0.002
 
 
+class TappedPublisher:
+    """A node's publisher in the one-process graph: DDS gets the message, the recorder the same bytes.
+
+    The one-process counterpart of rclcpp's intra-process delivery, for the
+    recorder only: the controller, actuator, track and plant still talk
+    through DDS; the recorder takes each message from the publishing call
+    (:meth:`~tankcar_sim.nodes.recorder.make_recorder_class` ``tap``) instead
+    of a DDS subscription, which saves one DDS delivery and one take per
+    message (~2.5 us each, 5 per step). Everything else is the wrapped
+    publisher's; the tap counts as one matched subscriber, so a node waiting
+    for its subscribers (the plant's ``state_subscribers``) sees the
+    recorder as before.
+
+    Args:
+        publisher: the node's rclpy publisher.
+        sink: ``sink(data)`` of the recorder's tap for this topic.
+    """
+
+    def __init__(self, publisher: Any, sink: Callable[[bytes], None]) -> None:
+        from rclpy.serialization import serialize_message
+        self._publisher = publisher
+        self._publish_raw = publisher.handle.publish_raw  # no handle context: one thread
+        self._serialize = serialize_message
+        self._sink = sink
+
+    def publish(self, msg: Any) -> None:
+        """Publish ``msg`` (CDR bytes or a message of the publisher's type), then hand it to the tap."""
+        data = msg if type(msg) is bytes else self._serialize(msg)
+        self._publish_raw(data)
+        self._sink(data)
+
+    def get_subscription_count(self) -> int:
+        """DDS subscribers + 1 (the recorder's tap)."""
+        return self._publisher.get_subscription_count() + 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._publisher, name)
+
+
+def tap_recorder(nodes: Mapping[str, Any], recorder: Any) -> dict[str, list[str]]:
+    """Route every recorded topic that a node in ``nodes`` publishes through a :class:`TappedPublisher`.
+
+    Publishers are found among the nodes' attributes (``self.state_pub``
+    etc.); topics with no publisher here (e.g. ``/rosout``) keep the
+    recorder's DDS subscription.
+
+    Args:
+        nodes: the one-process graph's nodes except the recorder, by name.
+        recorder: the recorder node.
+
+    Returns:
+        ``{node name: [tapped topics]}``.
+    """
+    from rclpy.publisher import Publisher
+    recorded = set(recorder.writer.counts)
+    sinks: dict[str, Callable[[bytes], None]] = {}
+    tapped: dict[str, list[str]] = {}
+    for name, node in nodes.items():
+        for attr, value in list(vars(node).items()):
+            if isinstance(value, Publisher) and value.topic_name in recorded:
+                topic = value.topic_name
+                if topic not in sinks:
+                    sinks[topic] = recorder.tap(topic)
+                setattr(node, attr, TappedPublisher(value, sinks[topic]))
+                tapped.setdefault(name, []).append(topic)
+    return tapped
+
+
 def _batched_recorder_hook(recorder: Any) -> Callable[[], None]:
     """Return a spin hook: take the recorder's queued messages every RECORDER_TAKE_PERIOD s, flush if due."""
     take, flush_if_due, clock = recorder.take_pending, recorder.writer.flush_if_due, time.monotonic
@@ -752,13 +821,17 @@ def _batched_recorder_hook(recorder: Any) -> Callable[[], None]:
 
 def run_graph_single_process(config: GraphConfig,
                              progress: Callable[[str], None] | None = None,
-                             spin: str = 'lean') -> GraphResult:
+                             spin: str = 'lean', tap: bool = True) -> GraphResult:
     """Run all nodes in this process: one spin loop over all of them.
 
     The nodes are the same classes as the executables' (parameters from the
-    same params files). DDS still carries every message (FastDDS delivers
-    intra-process without the network), so the bag and the results are the
-    same as with :func:`run_graph`.
+    same params files). DDS carries every message between the nodes
+    (FastDDS delivers intra-process without the network); the recorder
+    takes the graph's own messages from the publishing calls
+    (:func:`tap_recorder`), byte for byte the same CDR. So the bag and the
+    results are the same as with :func:`run_graph`, except that messages
+    published on the recorded topics by processes *outside* this one are
+    not recorded.
 
     Args:
         config: the run.
@@ -767,6 +840,9 @@ def run_graph_single_process(config: GraphConfig,
             ``'stock'`` (rclpy ``SingleThreadedExecutor``, for the benchmark's
             comparison; lockstep only: it does not serve node deadlines, so
             no realtime pacing and no stall timeout).
+        tap: record the nodes' messages through :func:`tap_recorder` (lean
+            spin only); False = the recorder subscribes over DDS like the
+            executable (the benchmark's comparison).
 
     Returns:
         The :class:`GraphResult`.
@@ -818,18 +894,24 @@ def run_graph_single_process(config: GraphConfig,
         for name in plan.nodes:
             current = name
             nodes[name] = makers[name]()
+        if 'recorder' in nodes and tap and spin == 'lean':
+            current = 'recorder'
+            tap_recorder({n: v for n, v in nodes.items() if n != 'recorder'}, nodes['recorder'])
         for name in plan.nodes:  # answering nodes first: the plant's start sends step 0
             current = name
             if hasattr(nodes[name], 'start'):
                 nodes[name].start()
         recorder = nodes.get('recorder')
         if spin == 'lean':
-            executor = LeanExecutor(drain=False)
+            # chase: FastDDS delivers in-process synchronously, so after a
+            # callback published, the answer is already queued (no wait round)
+            executor = LeanExecutor(drain=False, chase=True)
             for name, node in nodes.items():
                 # The recorder takes its queues in batches (below) instead of
-                # waking the loop for each message: its 6 subscriptions leave
-                # the wait set, and one take round serves ~RECORDER_TAKE_PERIOD
-                # of messages (KEEP_LAST depth >> messages per period).
+                # waking the loop for each message: its subscriptions (those
+                # not tapped) leave the wait set, and one take round serves
+                # ~RECORDER_TAKE_PERIOD of messages (KEEP_LAST depth >> messages
+                # per period).
                 executor.add_node(node, wait=name != 'recorder')
             if recorder is not None:
                 executor.add_hook(_batched_recorder_hook(recorder))

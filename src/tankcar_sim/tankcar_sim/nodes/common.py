@@ -541,16 +541,24 @@ class LeanExecutor:
             subscription per wake-up (the rest make the next wait return at
             once), which saves the empty take that ends each drain: the
             lockstep chain in one process never queues more than one.
+        chase: True = after a round that dispatched anything, the next
+            :meth:`spin_once` takes once from every subscription without a
+            wait (an empty take costs ~0.4 us, a wait round ~10 us of Python);
+            only a sweep that finds nothing goes back to waiting. For nodes
+            in one process, whose publishes are delivered synchronously:
+            the answer to a callback's message is already queued.
     """
 
     def __init__(self, context: Any = None, max_wait: float = 0.1,
-                 service_period: float = 0.25, drain: bool = True) -> None:
+                 service_period: float = 0.25, drain: bool = True, chase: bool = False) -> None:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.utilities import get_default_context
         self.context = context or get_default_context()
         self.max_wait = float(max_wait)
         self.service_period = float(service_period)
         self.drain = bool(drain)
+        self.chase = bool(chase)
+        self._chasing = False
         self.nodes: list[Any] = []
         self._passive: set[int] = set()
         self.hooks: list[Callable[[], None]] = []
@@ -607,35 +615,49 @@ class LeanExecutor:
         Raises:
             ExternalShutdownException: the context was shut down.
         """
-        # Hot path (runs ~3 times per lockstep step): keep it free of
+        # Hot path (runs 1-3 times per lockstep step): keep it free of
         # per-call allocations beyond what rclpy needs.
-        now = time.monotonic()
-        wait = self.max_wait if timeout is None else min(float(timeout), self.max_wait)
-        for node in self._timed:
-            deadline = node.lean_deadline()
-            if deadline is not None and deadline - now < wait:
-                wait = max(0.0, deadline - now)
-        ws = self._wait_set
-        ws.clear_entities()
-        for handle in self._handles:
-            ws.add_subscription(handle)
-        ws.wait(int(wait * 1e9))
         dispatched = 0
-        ready = ws.get_ready_entities('subscription')
-        if ready:
-            by_pointer = self._by_pointer
-            drain = self.drain
-            # in creation order; drain each (a burst is handled in one wake-up)
-            for pointer in sorted(ready, key=self._order.__getitem__):
-                handle, msg_type, raw, callback, with_info = by_pointer[pointer]
+        if self._chasing:
+            # the last round dispatched and this process delivers to its own
+            # subscriptions synchronously: take from every subscription once
+            # (an empty take is ~0.4 us, a wait round ~10 us)
+            for handle, msg_type, raw, callback, with_info in self._entities:
                 taken = handle.take_message(msg_type, raw)
-                while taken is not None:
+                if taken is not None:
                     dispatched += 1
                     if with_info:
                         callback(taken[0], taken[1])
                     else:
                         callback(taken[0])
-                    taken = handle.take_message(msg_type, raw) if drain else None
+        else:
+            now = time.monotonic()
+            wait = self.max_wait if timeout is None else min(float(timeout), self.max_wait)
+            for node in self._timed:
+                deadline = node.lean_deadline()
+                if deadline is not None and deadline - now < wait:
+                    wait = max(0.0, deadline - now)
+            ws = self._wait_set
+            ws.clear_entities()
+            for handle in self._handles:
+                ws.add_subscription(handle)
+            ws.wait(int(wait * 1e9))
+            ready = ws.get_ready_entities('subscription')
+            if ready:
+                by_pointer = self._by_pointer
+                drain = self.drain
+                # in creation order; drain each (a burst is handled in one wake-up)
+                for pointer in sorted(ready, key=self._order.__getitem__):
+                    handle, msg_type, raw, callback, with_info = by_pointer[pointer]
+                    taken = handle.take_message(msg_type, raw)
+                    while taken is not None:
+                        dispatched += 1
+                        if with_info:
+                            callback(taken[0], taken[1])
+                        else:
+                            callback(taken[0])
+                        taken = handle.take_message(msg_type, raw) if drain else None
+        self._chasing = self.chase and dispatched > 0
         now = time.monotonic()
         for node in self._timed:
             deadline = node.lean_deadline()

@@ -91,6 +91,7 @@ from typing import Any
 import numpy as np
 
 from tankcar_sim import layout
+from tankcar_sim.discrete import step as discrete_step
 from tankcar_sim.nodes.common import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JACK_FORCE_TOPIC,
                                       STATE_TOPIC, TRACK_FRAME_ID, TRACK_TOPIC, JointStateCodec,
                                       NodeError, Refusals, StepClock, StopFlag, cpu_seconds,
@@ -278,7 +279,6 @@ class PlantStepper:
         Raises:
             NodeError: lockstep inputs of step k missing.
         """
-        from tankcar_sim.discrete import step
         if self.finished:
             return False
         if not self.hold and not self.ready:
@@ -293,7 +293,7 @@ class PlantStepper:
         if self.k >= self.n_steps:
             self.finished = True
             return False
-        self.x = step(self.plant, self.x, self.force, self.w)
+        self.x = discrete_step(self.plant, self.x, self.force, self.w)
         self.k += 1
         return True
 
@@ -349,7 +349,8 @@ class ValidityMonitor:
                       + tuple(f'{w}_nadal_exceeded' for w in wheels))
         self.steps = np.zeros(len(self.names), dtype=np.int64)
         self.first_step: dict[str, int] = {}
-        self.peak = np.zeros(len(self.names))
+        self._peak = np.zeros(len(self.names))
+        self._seen = np.zeros(len(self.names), dtype=bool)  # names in first_step
         self.checked = 0
         self._new: list[str] = []
         nw = layout.N_WHEELSETS
@@ -371,17 +372,24 @@ class ValidityMonitor:
                 np.divide(Y / Q, self.limit, out=ratio[self._nw:])
         self.checked += 1
         flagged = ratio > 1.0  # NaN (Q = 0) compares False, as in outputs
-        # fmax skips NaN (= nan_to_num's 0, as peak >= 0); +inf as nan_to_num has it
-        np.fmax(self.peak, ratio, out=self.peak)
-        if self.peak.max() == np.inf:
-            self.peak[self.peak == np.inf] = np.finfo(float).max
+        # fmax skips NaN (= nan_to_num's 0, as peak >= 0); +inf is folded in `peak`
+        np.fmax(self._peak, ratio, out=self._peak)
         if flagged.any():
             self.steps += flagged
-            for i in np.flatnonzero(flagged):
-                name = self.names[i]
-                if name not in self.first_step:
+            # once flagged a name stays flagged for many steps: walk only new ones
+            if (flagged > self._seen).any():
+                for i in np.flatnonzero(flagged > self._seen):
+                    name = self.names[i]
                     self.first_step[name] = int(k)
                     self._new.append(name)
+                np.logical_or(self._seen, flagged, out=self._seen)
+
+    @property
+    def peak(self) -> np.ndarray:
+        """Largest ratio per name so far (+inf as the largest float, like ``nan_to_num``)."""
+        peak = self._peak.copy()
+        peak[peak == np.inf] = np.finfo(float).max
+        return peak
 
     def take_new(self) -> list[str]:
         """Flags raised for the first time since the last call."""
@@ -408,8 +416,9 @@ class ValidityMonitor:
             if c:
                 out[name] = f'{int(c)} steps from step {self.first_step[name]}'
         nw = layout.N_WHEELSETS
-        out['max_rail_offset_over_clearance'] = float(self.peak[:nw].max())
-        out['max_YQ_over_limit'] = float(self.peak[nw:].max())
+        peak = self.peak
+        out['max_rail_offset_over_clearance'] = float(peak[:nw].max())
+        out['max_YQ_over_limit'] = float(peak[nw:].max())
         return out
 
 

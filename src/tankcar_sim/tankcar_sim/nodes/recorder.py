@@ -133,6 +133,7 @@ def make_recorder_class() -> type:
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
             self._subs = []
+            self._tapped: dict[str, list[tuple[int, bytes]]] = {}
             for topic, msgtype in topics.items():
                 self.writer.add_topic(topic, msgtype, offered_qos=[bagcore.recorder_qos(depth)])
                 self._subs.append((topic, self.create_subscription(
@@ -152,17 +153,55 @@ def make_recorder_class() -> type:
                 write(topic, info.get('received_timestamp') or time.time_ns(), data)
             return on_message
 
+        def tap(self, topic: str) -> Callable[[bytes], None]:
+            """Record ``topic`` from an in-process publisher instead of a DDS subscription.
+
+            For nodes composed in this process (``tankcar graph
+            --single-process``): the returned ``sink(data)`` takes the CDR bytes
+            the publisher hands to DDS, stamped with the system clock (ns) as a
+            DDS receive time would be; :meth:`take_pending` writes them in
+            batches. The topic's subscription is destroyed, so DDS no longer
+            delivers a copy to the recorder (~2.5 us per message) and messages
+            from publishers *outside* this process on ``topic`` are no longer
+            recorded.
+
+            Raises:
+                bagcore.BagError: ``topic`` is not recorded (names it).
+            """
+            for i, (name, sub) in enumerate(self._subs):
+                if name == topic:
+                    self.destroy_subscription(sub)
+                    del self._subs[i]
+                    break
+            else:
+                if topic not in self._tapped:
+                    raise bagcore.BagError(f'topic {topic!r} is not recorded by this recorder '
+                                           f'(recorded: {sorted(self.writer.counts)})')
+            queue = self._tapped.setdefault(topic, [])
+            append, time_ns = queue.append, time.time_ns
+
+            def sink(data: bytes) -> None:
+                append((time_ns(), data))
+            return sink
+
         def take_pending(self) -> int:
             """Write every message already queued, without a wait-set round per message.
 
             The executor costs ~0.1-0.2 ms per callback; taking directly (as the
             executor itself does) keeps a 1 kHz graph of 4-5 topics cheap.
+            Messages handed over by :meth:`tap` sinks are written too.
 
             Returns:
                 Number of messages taken.
             """
             taken = 0
             write_many = self.writer.write_many
+            for topic, queue in self._tapped.items():
+                if queue:
+                    batch = queue[:]
+                    queue.clear()  # the sink keeps appending to this same list
+                    write_many(topic, batch)
+                    taken += len(batch)
             time_ns = time.time_ns
             for topic, sub in self._subs:
                 # the handle's take directly, as LeanExecutor does: no context
@@ -186,7 +225,9 @@ def make_recorder_class() -> type:
             return sum(self.writer.counts.values())
 
         def close(self) -> dict[str, int]:
-            """Close the bag and log the per-topic counts; return them."""
+            """Write what the taps handed over, close the bag, log the per-topic counts; return them."""
+            if self._tapped:
+                self.take_pending()
             counts = self.writer.close()
             self.get_logger().info(
                 f'bag {self.writer.path} closed; messages per topic: '
