@@ -11,6 +11,7 @@ from tankcar_track.node import TrackTable, build_excitation
 from tankcar_track.errors import TrackError
 
 from tankcar_sim import layout
+from tankcar_sim.nodes.common import encode_clock
 from tankcar_sim.actuator import JackActuator, JackParams, load_jack_params
 from tankcar_sim.nodes.actuator import ActuatorCore
 from tankcar_sim.nodes.common import JointStateCodec, NodeError
@@ -244,6 +245,22 @@ def test_track_table_is_the_offline_sample():
     assert np.allclose(far_values, excitation.evaluate(np.array([0.4]))[0].ravel())
     with pytest.raises(TrackError, match='not on the step grid'):
         table.step_of(150_000_001)
+
+
+def test_track_table_refuses_a_non_finite_row_and_is_read_only():
+    class _Excitation:  # a track model that returns NaN at one sample
+        def sample(self, n, dt):
+            values, rates = np.zeros((n, 2, 6)), np.ones((n, 2, 6))
+            values[3, 1, 4] = np.nan
+            return values, rates
+
+    table = TrackTable(_Excitation(), 1e-3, 5)
+    stamp, values, rates = table.answer(encode_clock(2_000_000))
+    assert stamp == 2_000_000 and np.all(rates[0] == 1.0)
+    with pytest.raises(TrackError, match=r'non-finite excitation: step 3'):
+        table.answer(encode_clock(3_000_000))
+    with pytest.raises(ValueError, match='read-only'):
+        table.values[4, 0] = np.nan  # the precomputed finiteness flags cannot go stale
 
 
 def test_track_excitation_parameters_are_checked():

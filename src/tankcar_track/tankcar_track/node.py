@@ -205,6 +205,10 @@ class TrackTable:
         n = values.shape[1] * values.shape[2]
         self.values = np.ascontiguousarray(values.reshape(n_samples, n))
         self.rates = np.ascontiguousarray(rates.reshape(n_samples, n))
+        # finiteness per precomputed row, once (not a check per message); the
+        # table is read-only so the flags stay true to it
+        self._finite = np.isfinite(self.values).all(axis=1) & np.isfinite(self.rates).all(axis=1)
+        self.values.flags.writeable = self.rates.flags.writeable = False
         self.beyond = 0  # lookups past the precomputed range
         self.last_answered: int | None = None
 
@@ -236,7 +240,9 @@ class TrackTable:
             raise TrackError(f'stale stamp: step {k} is not newer than the last answered '
                              f'step {self.last_answered}')
         values, rates = self.at(k)
-        if not (np.isfinite(values).all() and np.isfinite(rates).all()):
+        finite = (self._finite[k] if k < self._finite.size
+                  else np.isfinite(values).all() and np.isfinite(rates).all())
+        if not finite:
             raise TrackError(f'non-finite excitation: step {k} (t = {k * self.dt:g} s)')
         self.last_answered = k
         return stamp, values, rates

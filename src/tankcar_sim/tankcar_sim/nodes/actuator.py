@@ -183,7 +183,8 @@ class ActuatorCore:
         if k is None:
             return []
         command = arrays['effort']
-        if not np.isfinite(command).all():
+        largest = float(np.abs(command).max())  # NaN or inf if any element is
+        if not math.isfinite(largest):
             self.refusals.refuse('non-finite command', f'stamped step {k}: {command.tolist()}')
             return []
         if k > self.newest_state + self.max_lead:
@@ -194,7 +195,7 @@ class ActuatorCore:
             self.refusals.refuse('disabled', f'command stamped step {k} while the jacks are '
                                  f'disabled (passive)')
             return []
-        if (np.abs(command) > self.force_limit).any():
+        if largest > self.force_limit:
             self.counts['clamped_commands'] += 1
             if self.counts['clamped_commands'] == 1:
                 self.refusals._log.append(
