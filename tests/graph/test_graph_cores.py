@@ -11,10 +11,9 @@ from tankcar_track.node import TrackTable, build_excitation
 from tankcar_track.errors import TrackError
 
 from tankcar_sim import layout
-from tankcar_sim.nodes.common import encode_clock
 from tankcar_sim.actuator import JackActuator, JackParams, load_jack_params
 from tankcar_sim.nodes.actuator import ActuatorCore
-from tankcar_sim.nodes.common import JointStateCodec, NodeError
+from tankcar_sim.nodes.common import JointStateCodec, NodeError, encode_clock
 from tankcar_sim.nodes.plant import _W_ORDER, LoopStats, PlantStepper
 
 
