@@ -7,18 +7,27 @@ Figures (all measured in the same run, paper scenario, LQR car, 1 ms steps):
   ``..._no_recorder``: the same without the recorder (4 processes);
   ``recorder_cost_ratio`` = without / with;
 * ``lockstep_single_process_steps_per_s``: all nodes in one process with
-  :class:`tankcar_sim.nodes.common.LeanExecutor` (target >= 5000);
+  :class:`tankcar_sim.nodes.common.LeanExecutor` (chase sweeps) and the
+  recorder fed by :func:`tankcar_sim.graph.tap_recorder`; the median of
+  ``SINGLE_RUNS`` runs (target >= 5000), ``..._min`` the slowest of them and
+  ``..._runs`` all (the host's noise is +-10 % from run to run);
+  ``..._dds_recorder``: the same with the recorder on DDS subscriptions
+  (``tap=False``, the executable's way), median of as many runs, interleaved;
+  ``recorder_tap_speedup`` = tap / DDS;
   ``..._stock_executor``: the same nodes spun by rclpy's
-  ``SingleThreadedExecutor``; ``lean_vs_stock_executor`` = lean / stock;
-  ``single_vs_multiprocess`` = single / multi (both with recorder);
+  ``SingleThreadedExecutor`` (recorder on DDS); ``lean_vs_stock_executor``
+  = lean / stock; ``single_vs_multiprocess`` = single / multi (both with
+  recorder);
 * ``codec_*``: encoding / decoding one ``/tankcar/state`` message with the
   pre-serialised codec versus rclpy's typed serialisation, us per message,
   and their ratios;
 * ``realtime_*``: ``REALTIME_S`` s at 1 kHz across processes with the
-  recorder: achieved rate, period p50/p99, period jitter p99, state ->
-  applied-force latency p50/p99/max (target p99 < 1 ms), answers late
-  (after the next step was due), states never answered, and commands lost
-  between controller and actuator (published - received);
+  recorder, ``REALTIME_RUNS`` runs; the figures are those of the run with
+  the median p99 latency, ``realtime_latency_p99_runs_s`` all runs' p99:
+  achieved rate, period p50/p99, period jitter p99, state -> applied-force
+  latency p50/p99/max (target p99 < 1 ms), answers late (after the next
+  step was due), states never answered, and commands lost between
+  controller and actuator (published - received, summed over the runs);
 * every run's bag is checked: ``*_bag_complete`` = recorded == published for
   every topic.
 
@@ -29,12 +38,15 @@ test suite's 1..101).
 from __future__ import annotations
 
 import os
+import statistics
 import tempfile
 import timeit
 from pathlib import Path
 
 LOCKSTEP_S = 5.0
 REALTIME_S = 5.0
+SINGLE_RUNS = 3
+REALTIME_RUNS = 3
 
 
 def _codec_figures() -> dict:
@@ -99,21 +111,35 @@ def run() -> dict:
         bare = run_graph(cfg('multi_norec', record=False, gains=gains))
         out['lockstep_multiprocess_no_recorder_steps_per_s'] = bare.steps_per_second
         out['recorder_cost_ratio'] = bare.steps_per_second / multi.steps_per_second
-        single = run_graph_single_process(cfg('single', gains=gains))
-        out['lockstep_single_process_steps_per_s'] = single.steps_per_second
-        out['lockstep_single_process_bag_complete'] = _bag_complete(single)
+        singles, dds = [], []
+        for i in range(SINGLE_RUNS):  # interleaved: the host's drift hits both alike
+            singles.append(run_graph_single_process(cfg(f'single{i}', gains=gains)))
+            dds.append(run_graph_single_process(cfg(f'single_dds{i}', gains=gains), tap=False))
+        rates = [r.steps_per_second for r in singles]
+        single_rate = statistics.median(rates)
+        dds_rate = statistics.median(r.steps_per_second for r in dds)
+        out['lockstep_single_process_steps_per_s'] = single_rate
+        out['lockstep_single_process_steps_per_s_min'] = min(rates)
+        out['lockstep_single_process_steps_per_s_runs'] = rates
+        out['lockstep_single_process_bag_complete'] = all(_bag_complete(r) for r in singles + dds)
+        out['lockstep_single_process_dds_recorder_steps_per_s'] = dds_rate
+        out['recorder_tap_speedup'] = single_rate / dds_rate
         stock = run_graph_single_process(cfg('single_stock', gains=gains, duration=2.0), spin='stock')
         out['lockstep_single_process_stock_executor_steps_per_s'] = stock.steps_per_second
-        out['lean_vs_stock_executor'] = single.steps_per_second / stock.steps_per_second
-        out['single_vs_multiprocess'] = single.steps_per_second / multi.steps_per_second
-        out['lockstep_targets_met'] = bool(multi.steps_per_second >= 1000
-                                           and single.steps_per_second >= 5000)
+        out['lean_vs_stock_executor'] = single_rate / stock.steps_per_second
+        out['single_vs_multiprocess'] = single_rate / multi.steps_per_second
+        out['lockstep_targets_met'] = bool(multi.steps_per_second >= 1000 and single_rate >= 5000)
 
-        rt = run_graph(cfg('realtime', mode='realtime', duration=REALTIME_S, gains=gains))
+        runs = [run_graph(cfg(f'realtime{i}', mode='realtime', duration=REALTIME_S, gains=gains))
+                for i in range(REALTIME_RUNS)]
+        p99s = [r.stats['plant']['loop']['latency_s']['p99'] for r in runs]
+        order = sorted(range(len(runs)), key=lambda i: (p99s[i] is None, p99s[i] or 0.0))
+        rt = runs[order[len(order) // 2]]  # the run with the median p99
         loop = rt.stats['plant']['loop']
         published = rt.summary()['published']
-        ctrl = rt.stats['controller']['counts']
-        act = rt.stats['actuator']['counts']
+        lost = sum(r.stats['controller']['counts']['published']['/tankcar/jack_command']
+                   - r.stats['actuator']['counts']['received']['/tankcar/jack_command']
+                   for r in runs)
         out.update({
             'realtime_achieved_rate_hz': loop['achieved_rate_hz'],
             'realtime_period_p50_s': loop['period_s']['p50'],
@@ -121,13 +147,14 @@ def run() -> dict:
             'realtime_period_jitter_p99_s': loop['period_jitter_s']['p99'],
             'realtime_latency_p50_s': loop['latency_s']['p50'],
             'realtime_latency_p99_s': loop['latency_s']['p99'],
+            'realtime_latency_p99_runs_s': p99s,
             'realtime_latency_max_s': loop['latency_s']['max'],
             'realtime_answers_late': loop['answers_late'],
             'realtime_answers_lost': loop['answers_lost'],
-            'realtime_commands_lost': (ctrl['published']['/tankcar/jack_command']
-                                       - act['received']['/tankcar/jack_command']),
-            'realtime_watchdog_engaged': len(rt.stats['actuator']['watchdog_events']),
-            'realtime_bag_complete': _bag_complete(rt),
+            'realtime_commands_lost': lost,
+            'realtime_watchdog_engaged': sum(len(r.stats['actuator']['watchdog_events'])
+                                             for r in runs),
+            'realtime_bag_complete': all(_bag_complete(r) for r in runs),
             'realtime_messages_published': published,
         })
         p99 = loop['latency_s']['p99']
