@@ -209,7 +209,7 @@ def contribution_analysis(scenario, *, K: np.ndarray | None = None, jack_params=
         'peaks': {car: {case: {q: peak}}}`` with cases ``'smooth'`` (geometry
         only), each channel (that channel's part alone, from rest), ``'irregularities'``
         (full minus smooth) and ``'full'``; ``'rms_main_curve': {car: {case: {q: rms}}}``
-        of the irregularity parts in the main curve; ``'flange_fraction':
+        of the irregularity parts in the main curve (NaN if the run ends before it); ``'flange_fraction':
         {car: {'smooth' | 'full': [4 fractions of time with |y_w - y_a| > d]}}``;
         ``'linear': {car: bool}`` (jacks inside their limits, so the split is
         exact); ``'superposition_error'`` (max |full - smooth - sum of parts| /
@@ -283,7 +283,9 @@ def contribution_analysis(scenario, *, K: np.ndarray | None = None, jack_params=
         order = ['smooth', *chans, 'irregularities', 'full']
         peaks[car] = {case: {n_: float(np.abs(z_case[case][:, k]).max()) for k, n_ in enumerate(q)}
                       for case in order}
-        rms[car] = {case: {n_: float(np.sqrt(np.mean(z_case[case][main, k] ** 2)))
+        # NaN when the run ends before the main curve (no samples to average)
+        rms[car] = {case: {n_: (float(np.sqrt(np.mean(z_case[case][main, k] ** 2)))
+                                if main.any() else math.nan)
                            for k, n_ in enumerate(q)}
                     for case in (*chans, 'irregularities')}
         flange[car] = {case: [float(np.mean(np.abs(z_case[case][:, i]) > d)) if i is not None else math.nan
