@@ -626,10 +626,7 @@ class LeanExecutor:
                 taken = handle.take_message(msg_type, raw)
                 if taken is not None:
                     dispatched += 1
-                    if with_info:
-                        callback(taken[0], taken[1])
-                    else:
-                        callback(taken[0])
+                    callback(*taken) if with_info else callback(taken[0])
         else:
             now = time.monotonic()
             wait = self.max_wait if timeout is None else min(float(timeout), self.max_wait)
@@ -652,10 +649,7 @@ class LeanExecutor:
                     taken = handle.take_message(msg_type, raw)
                     while taken is not None:
                         dispatched += 1
-                        if with_info:
-                            callback(taken[0], taken[1])
-                        else:
-                            callback(taken[0])
+                        callback(*taken) if with_info else callback(taken[0])
                         taken = handle.take_message(msg_type, raw) if drain else None
         self._chasing = self.chase and dispatched > 0
         now = time.monotonic()
