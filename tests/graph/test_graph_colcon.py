@@ -9,13 +9,10 @@ lockstep graph built from them equals the offline simulation.
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from rosutil import PACKAGES, PYTHON_DIR, REPO, ros2_run_command
+from rosutil import PACKAGES, PYTHON_DIR, ros2_run_command
 
 from tankcar_sim.graph import NODES, GraphConfig, run_graph, trajectory_from_bag
 from tankcar_sim.simulate import run_scenario

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tankcar_lqr.design import (
-    RESIDUAL_TOL, care_residual, compare_methods, dare_residual, stabilizability_report, zoh)
+    RESIDUAL_TOL, care_residual, compare_methods, stabilizability_report, zoh)
 from tankcar_lqr.gains import check_state_names, load_gains, save_gains
 from tankcar_sim import layout
 from tankcar_sim.design import (

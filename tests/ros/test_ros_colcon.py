@@ -14,7 +14,6 @@ from pathlib import Path
 
 import json
 
-import pytest
 import rosutil
 from rosutil import PACKAGES, REPO, SCRIPTS, console_scripts
 

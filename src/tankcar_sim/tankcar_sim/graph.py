@@ -950,7 +950,6 @@ def run_graph_single_process(config: GraphConfig,
         codes[current] = 1
     finally:
         stop.restore()
-        stats: dict[str, dict[str, Any]] = {}
         for name in [n for n in plan.nodes if n != 'recorder'] + ['recorder']:
             node = nodes.get(name)
             if node is None:

@@ -482,7 +482,7 @@ def explain_differences(metrics: Mapping[str, Any], meta: Mapping[str, Any]) -> 
     cst = con.get('steady_curve', {}).get('passive', {})
     val = metrics.get('validity', {}) or {}
     notes: list[str] = []
-    w1, w3 = _get(pk, 'wheelset1_lateral', 'passive'), _get(pk, 'wheelset3_lateral', 'passive')
+    w1 = _get(pk, 'wheelset1_lateral', 'passive')
     w1r = _get(pk, 'wheelset1_lateral_rail', 'passive')
     w1s, w3s = _get(sm, 'peaks', 'wheelset1_lateral', 'passive'), _get(sm, 'peaks', 'wheelset3_lateral', 'passive')
     fr = _get(val, 'flange_contact_fraction', 'passive', default=None)

@@ -37,7 +37,7 @@ from tankcar_track.errors import TrackError
 from tankcar_track.geometry import CurveGeometry, check_speed
 from tankcar_track.harmonics import UniformGridPlan, _cis, _cis_cycles
 from tankcar_track.irregularity import (Irregularities, IrregularityConfig,
-                                        generate_irregularities, realization_seed_sequence)
+                                        realization_seed_sequence)
 
 _N_CH = len(CHANNELS)
 _IRR = len(CHANNELS) - len(IRREGULARITY_CHANNELS)  # first irregularity column

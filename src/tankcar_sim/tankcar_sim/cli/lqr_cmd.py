@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tankcar_sim.cli.common import add_vehicle_args, vehicle_from_args
+
 __all__ = ['register', 'run']
 
 
@@ -45,26 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--all-modes', action='store_true', help='also list non-oscillatory modes')
     p.add_argument('--robustness', action='store_true',
                    help='print stability margins of the gain for 30-60 km/h and fill 0.3-0.7')
-    try:
-        from tankcar_sim.cli.common import add_vehicle_args
-    except ImportError:  # MODEL's helper not present: plain equivalents
-        p.add_argument('--params', type=Path, default=None, help='vehicle parameter YAML')
-        p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE', help='parameter override')
-        p.add_argument('--speed', type=float, default=40.0, help='speed in km/h (default 40)')
-        p.add_argument('--fill', type=float, default=None, help='tank fill fraction')
-    else:
-        add_vehicle_args(p)
+    add_vehicle_args(p)
     p.set_defaults(func=run)
-
-
-def _vehicle(args: argparse.Namespace):
-    try:
-        from tankcar_sim.cli.common import vehicle_from_args
-    except ImportError:
-        from tankcar_sim.params import load_params, parse_overrides
-        params = load_params(args.params, overrides=parse_overrides(args.set or []), fill=args.fill)
-        return params, args.speed / 3.6
-    return vehicle_from_args(args)
 
 
 def _allowances(items: list[str]) -> tuple[dict[str, float], dict[str, float]]:
@@ -97,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f'--dt must be a positive number of seconds, got {args.dt!r}')
     if args.delay_aware and args.continuous:
         raise ValueError('--delay-aware and --continuous exclude each other')
-    params, speed = _vehicle(args)
+    params, speed = vehicle_from_args(args)
     state_over, input_over = _allowances(args.allow)
     model = build_model(params, speed)
     gains, warns = design.quiet_design(

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from tankcar_sim.cli.common import add_vehicle_args, vehicle_from_args
+
 __all__ = ['register', 'run', 'run_paper']
 
 
@@ -43,35 +45,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--no-trajectories', action='store_true', help='skip the .npz trajectories')
     p.add_argument('--no-smooth-reference', action='store_true',
                    help='skip the extra runs on the track without irregularities')
-    try:
-        from tankcar_sim.cli.common import add_vehicle_args
-    except ImportError:  # MODEL's helper not present: plain equivalents
-        _add_vehicle_args_fallback(p)
-    else:
-        add_vehicle_args(p)
+    add_vehicle_args(p)
     p.set_defaults(func=run)
-
-
-def _add_vehicle_args_fallback(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--params', type=Path, default=None, help='vehicle parameter YAML')
-    p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE', help='parameter override')
-    p.add_argument('--speed', type=float, default=40.0, help='speed in km/h (default 40)')
-    p.add_argument('--fill', type=float, default=None, help='tank fill fraction')
-
-
-def _vehicle(args: argparse.Namespace):
-    try:
-        from tankcar_sim.cli.common import vehicle_from_args
-    except ImportError:
-        from tankcar_sim.params import load_params, parse_overrides
-        params = load_params(args.params, overrides=parse_overrides(args.set or []), fill=args.fill)
-        return params, args.speed / 3.6
-    return vehicle_from_args(args)
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``tankcar simulate``; prints a summary, returns 0."""
-    params, speed = _vehicle(args)
+    params, speed = vehicle_from_args(args)
     controllers = ('passive', 'lqr') if args.controller == 'both' else (args.controller,)
     result = run_paper(args.out, params=params, speed=speed, duration=args.duration, seed=args.seed,
                        realization=args.realization, dt=args.dt, controllers=controllers,
