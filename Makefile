@@ -22,7 +22,7 @@ $(STAMP): requirements.txt $(PKG_FILES)
 	$(PIP) --upgrade pip setuptools wheel $(QUIET)
 	$(PIP) -r requirements.txt $(QUIET)
 	$(PIP) --no-deps --no-build-isolation \
-	    -e src/tankcar_track -e src/tankcar_lqr -e src/tankcar_sim $(QUIET)
+	    -e src/tankcar_ros -e src/tankcar_track -e src/tankcar_lqr -e src/tankcar_sim $(QUIET)
 	touch $@
 
 # colcon build of the three ament_python packages (ros2 run layout).

@@ -29,9 +29,11 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-#: Repository root and its three ament_python packages.
+#: Repository root and its four ament_python packages.
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ('tankcar_track', 'tankcar_lqr', 'tankcar_sim')
+PACKAGES = ('tankcar_ros', 'tankcar_track', 'tankcar_lqr', 'tankcar_sim')
+#: The packages with node executables (tankcar_ros is a library).
+NODE_PACKAGES = ('tankcar_track', 'tankcar_lqr', 'tankcar_sim')
 
 
 def console_scripts(package: str) -> dict[str, str]:
@@ -508,7 +510,7 @@ def colcon_build(base: Path) -> Path:
     variables or PYTHONPATH inherited from the caller.
 
     Raises:
-        AssertionError: colcon failed or did not build all three packages.
+        AssertionError: colcon failed or did not build all four packages.
     """
     colcon = Path(sys.executable).parent / 'colcon'
     env = {k: v for k, v in os.environ.items()

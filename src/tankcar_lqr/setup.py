@@ -17,7 +17,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')),
     ],
-    install_requires=['numpy', 'scipy', 'PyYAML', 'control'],
+    install_requires=['tankcar_ros', 'numpy', 'scipy', 'PyYAML', 'control'],
     zip_safe=True,
     maintainer='tankcar maintainers',
     maintainer_email='maintainers@tankcar.dev',

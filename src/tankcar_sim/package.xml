@@ -7,6 +7,7 @@
   <maintainer email="maintainers@tankcar.dev">tankcar maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>tankcar_ros</exec_depend>
   <exec_depend>tankcar_track</exec_depend>
   <exec_depend>tankcar_lqr</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

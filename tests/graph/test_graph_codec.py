@@ -1,4 +1,4 @@
-"""The raw-CDR JointState codec and its copies in the track and controller nodes.
+"""The raw-CDR JointState codec of tankcar_ros, which every node uses (track, controller, sim).
 
 No ROS graph: rclpy's own (de)serialisation is the reference for the bytes.
 """
@@ -10,14 +10,15 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from tankcar_lqr import node as lqr_node
+from tankcar_ros.cdr import (JointStateCodec, decode_stamp_ns, encode_clock,
+                             parse_joint_state)
+from tankcar_ros.errors import NodeError
 from tankcar_track import node as track_node
 from tankcar_track.channels import CHANNELS, LAYOUT_VERSION
 
 from tankcar_sim import layout
 from tankcar_sim.nodes import common
-from tankcar_sim.nodes.common import (JointStateCodec, NodeError, StepClock, decode_stamp_ns,
-                                      encode_clock, parse_joint_state)
+from tankcar_sim.nodes.common import StepClock
 
 CASES = [
     (layout.DOF_NAMES, ('position', 'velocity'), ''),
@@ -65,27 +66,19 @@ def test_decode_reads_rclpy_serialised_messages(names, fields, frame):
 
 
 @pytest.mark.parametrize('names, fields, frame', CASES)
-def test_node_copies_encode_identical_bytes(names, fields, frame):
-    """tankcar_track and tankcar_lqr carry copies of the codec: they must agree byte for byte."""
+def test_decode_exact_reads_only_this_layout(names, fields, frame):
+    """decode_exact: the fast path of decode, None (not a general parse) for any other layout."""
     rng = np.random.default_rng(3)
     arrays = _arrays(len(names), fields, rng)
-    reference = JointStateCodec(names, fields, frame).encode(42_000_000, **arrays)
-    for copy in (track_node.JointStateCdr, lqr_node.JointStateCdr):
-        assert copy(names, fields, frame).encode(42_000_000, **arrays) == reference, copy.__module__
-    decoded = lqr_node.JointStateCdr(names, fields, frame).decode(reference)
-    assert decoded is not None and decoded[0] == 42_000_000
-    assert all(np.array_equal(decoded[1][f], arrays[f]) for f in fields)
-
-
-def test_general_decoders_agree():
-    rng = np.random.default_rng(5)
-    names, fields, frame = CASES[3]
-    data = JointStateCodec(names, fields, frame).encode(7, **_arrays(len(names), fields, rng))
-    ours = parse_joint_state(data)
-    theirs = lqr_node.parse_joint_state(data)
-    assert ours.names == theirs['names'] == names and ours.frame_id == frame
-    for f in ('position', 'velocity', 'effort'):
-        assert np.array_equal(getattr(ours, f), theirs[f])
+    codec = JointStateCodec(names, fields, frame)
+    data = codec.encode(42_000_000, **arrays)
+    stamp, decoded = codec.decode_exact(data)
+    assert stamp == 42_000_000 and all(np.array_equal(decoded[f], arrays[f]) for f in fields)
+    other_frame = JointStateCodec(names, fields, frame + 'x').encode(42_000_000, **arrays)
+    assert codec.decode_exact(other_frame) is None
+    renamed = JointStateCodec(tuple(n + '_' for n in names), fields, frame).encode(0, **arrays)
+    assert codec.decode_exact(renamed) is None
+    assert codec.decode_exact(data[:-1]) is None
 
 
 def test_wrong_names_are_named_in_the_error():

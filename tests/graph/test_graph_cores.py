@@ -6,7 +6,7 @@ import pytest
 
 from tankcar_lqr.gains import Gains, control_law
 from tankcar_lqr.errors import LqrError
-from tankcar_lqr.node import ControllerCore, JointStateCdr
+from tankcar_lqr.node import ControllerCore
 from tankcar_track.node import TrackTable, build_excitation
 from tankcar_track.errors import TrackError
 
@@ -61,7 +61,7 @@ def test_controller_refuses_wrong_names_once_per_kind_with_the_names():
 def test_controller_passive_publishes_zeros_and_checks_gains_layout():
     core = ControllerCore(_gains(), controller='passive')
     command, _ = core.answer(_state(np.ones(layout.N_STATES), 0))
-    assert np.array_equal(JointStateCdr(layout.JACK_NAMES, ('effort',)).decode(command)[1]['effort'],
+    assert np.array_equal(JointStateCodec(layout.JACK_NAMES, ('effort',)).decode(command)[1]['effort'],
                           np.zeros(4))
     core = ControllerCore(None, 'passive', joint_names=layout.DOF_NAMES, input_names=layout.JACK_NAMES)
     assert core.answer(_state(np.ones(layout.N_STATES), 0))[1] is None

@@ -1,4 +1,4 @@
-"""colcon builds the three ament_python packages from a clean tree, and `ros2 run` finds them.
+"""colcon builds the four ament_python packages from a clean tree, and `ros2 run` finds them.
 
 The build goes to a temporary build/install/log base so the developer's
 ros2_ws/install is untouched. A node is then started exactly as ``ros2 run``
@@ -15,7 +15,7 @@ from pathlib import Path
 import json
 
 import rosutil
-from rosutil import PACKAGES, REPO, SCRIPTS, console_scripts
+from rosutil import NODE_PACKAGES, PACKAGES, REPO, SCRIPTS, console_scripts
 
 from tankcar_track.channels import CHANNELS
 
@@ -58,7 +58,7 @@ def test_colcon_build_installs_ros2_run_layout(colcon_install):
         assert installed_xml.read_text() == (REPO / 'src' / pkg / 'package.xml').read_text()
         assert (prefix / 'lib' / PY / 'site-packages' / pkg / '__init__.py').is_file()
         scripts = console_scripts(pkg)
-        assert scripts, pkg
+        assert bool(scripts) == (pkg in NODE_PACKAGES), pkg
         for exe in scripts:
             path = prefix / 'lib' / pkg / exe
             assert path.is_file() and os.access(path, os.X_OK), path

@@ -18,17 +18,19 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Mapping
 from pathlib import Path
 
-#: Discovery range applied when the user set none.
-DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
+# the rule itself is tankcar_ros's (every node applies it in main())
+from tankcar_ros.process import (DEFAULT_DISCOVERY_RANGE, DISCOVERY_VARIABLES,
+                                 apply_discovery_default, user_chose_discovery)
+
+__all__ = ['DEFAULT_DISCOVERY_RANGE', 'DISCOVERY_RANGES', 'DISCOVERY_VARIABLES', 'ENTRY_POINTS',
+           'RosEnvError', 'node_env', 'check_discovery_range', 'apply_discovery_default',
+           'ament_executable', 'executable']
 
 #: Values of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (rmw): ``--discovery-range`` choices.
 DISCOVERY_RANGES: tuple[str, ...] = ('LOCALHOST', 'SUBNET', 'SYSTEM_DEFAULT', 'OFF')
-
-#: Environment variables by which a user chooses discovery on purpose.
-DISCOVERY_VARIABLES: tuple[str, ...] = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS')
 
 #: Console-script entry points of the three packages: (pkg, exe) -> 'module:function'.
 #: Must match the ``console_scripts`` of the setup.py files (a test checks it).
@@ -44,11 +46,6 @@ ENTRY_POINTS: dict[tuple[str, str], str] = {
 
 class RosEnvError(LookupError):
     """An executable cannot be found, or an environment value is unusable."""
-
-
-def _user_chose_discovery(environ: Mapping[str, str]) -> bool:
-    # An empty value counts as unset: `export ROS_STATIC_PEERS=` is not a choice.
-    return any(environ.get(name, '').strip() for name in DISCOVERY_VARIABLES)
 
 
 def node_env(base: Mapping[str, str] | None = None,
@@ -74,7 +71,7 @@ def node_env(base: Mapping[str, str] | None = None,
     env = dict(os.environ if base is None else base)
     if discovery_range is not None:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = check_discovery_range(discovery_range)
-    elif not _user_chose_discovery(env):
+    elif not user_chose_discovery(env):
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = DEFAULT_DISCOVERY_RANGE
     return env
 
@@ -92,21 +89,6 @@ def check_discovery_range(value: str) -> str:
         raise RosEnvError(f'discovery range {value!r} is not one of '
                           f'{", ".join(r.lower() for r in DISCOVERY_RANGES)}')
     return text
-
-
-def apply_discovery_default(environ: MutableMapping[str, str] | None = None) -> str | None:
-    """Apply the LOCALHOST default to this process's environment (call before ``rclpy.init``).
-
-    Args:
-        environ: mapping to modify; ``None`` = ``os.environ``.
-
-    Returns:
-        The discovery range now in force (``None`` when only static peers are set).
-    """
-    environ = os.environ if environ is None else environ
-    if not _user_chose_discovery(environ):
-        environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = DEFAULT_DISCOVERY_RANGE
-    return environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') or None
 
 
 def ament_executable(pkg: str, exe: str, environ: Mapping[str, str] | None = None) -> Path | None:

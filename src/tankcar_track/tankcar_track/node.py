@@ -58,31 +58,31 @@ state_timeout : float
 Stamps that are malformed, negative, off the grid or not newer than the last
 one answered are refused (counted, logged once per kind); no answer.
 
-This package must not depend on ``tankcar_sim``; the node carries its own
-minimal copy of the graph's raw-CDR JointState encoder and spin loop
-(see ``tankcar_sim.nodes.common``; ``tests/graph/test_graph_codec.py`` keeps
-the copies byte-identical).
+The raw-CDR codec, the spin loop and the ``main()`` body are the generic
+ones of ``tankcar_ros`` (this package must not depend on ``tankcar_sim``).
 """
 from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import struct
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tankcar_ros.cdr import JointStateCodec, decode_stamp_ns
+from tankcar_ros.errors import NodeError
+from tankcar_ros.process import cpu_seconds, run_node
+from tankcar_ros.qos import graph_qos, wait_for_acks, wait_for_matches
+from tankcar_ros.silence import SilenceWatch
 from tankcar_track.channels import CHANNELS, LAYOUT_VERSION
 from tankcar_track.errors import TrackError
 
-__all__ = ['TRACK_TOPIC', 'FRAME_ID', 'FOLLOW', 'joint_names', 'TrackTable', 'JointStateCdr',
-           'make_track_node', 'main']
+__all__ = ['TRACK_TOPIC', 'FRAME_ID', 'FOLLOW', 'joint_names', 'TrackTable', 'make_track_node',
+           'main']
 
 TRACK_TOPIC = '/tankcar/track'
 CLOCK_TOPIC = '/clock'
@@ -91,11 +91,6 @@ STATE_TOPIC = '/tankcar/state'
 FRAME_ID = f'tankcar_track_layout/{LAYOUT_VERSION}'
 #: What announces a new time.
 FOLLOW: tuple[str, ...] = ('clock', 'state')
-#: Reliable keep-last depth of the graph topics (docs/interfaces.md).
-QOS_DEPTH = 5000
-#: Seconds to wait at exit for the last messages to be acknowledged (3 s =
-#: FastDDS's default heartbeat; see tankcar_sim.nodes.common.ACK_TIMEOUT).
-ACK_TIMEOUT = 3.5
 #: Axle offsets of the tank car (m), default of the parameter.
 DEFAULT_AXLE_OFFSETS = (0.0, 1.8, 8.4, 10.2)
 
@@ -107,74 +102,16 @@ def joint_names(n_axles: int) -> tuple[str, ...]:
 
 # ------------------------------------------------- raw CDR JointState (copy)
 
-def _pad(buf: bytearray, size: int) -> None:
-    while (len(buf) - 4) % size:
-        buf.append(0)
-
-
-def _string(buf: bytearray, text: str) -> None:
-    data = text.encode('utf-8') + b'\x00'
-    _pad(buf, 4)
-    buf += struct.pack('<I', len(data)) + data
-
-
-class JointStateCdr:
-    """Pre-serialised ``sensor_msgs/JointState`` (XCDR1 LE) with fixed names; encode only.
-
-    Args:
-        names: joint names.
-        fields: subset of ``('position', 'velocity', 'effort')`` holding ``len(names)`` values.
-        frame_id: ``header.frame_id``.
-
-    Raises:
-        TrackError: empty/duplicate names or unknown fields.
-    """
-
-    FIELDS = ('position', 'velocity', 'effort')
-
-    def __init__(self, names: Sequence[str], fields: Sequence[str], frame_id: str = '') -> None:
-        self.names = tuple(str(n) for n in names)
-        if not self.names or len(set(self.names)) != len(self.names):
-            raise TrackError(f'joint names must be non-empty and unique, got {self.names!r}')
-        if not fields or any(f not in self.FIELDS for f in fields):
-            raise TrackError(f'fields must be a subset of {self.FIELDS}, got {tuple(fields)!r}')
-        n = len(self.names)
-        buf = bytearray(b'\x00\x01\x00\x00' + struct.pack('<iI', 0, 0))
-        _string(buf, frame_id)
-        _pad(buf, 4)
-        buf += struct.pack('<I', n)
-        for name in self.names:
-            _string(buf, name)
-        self.offsets: dict[str, int] = {}
-        for field in self.FIELDS:
-            _pad(buf, 4)
-            buf += struct.pack('<I', n if field in fields else 0)
-            if field in fields:
-                _pad(buf, 8)
-                self.offsets[field] = len(buf)
-                buf += bytes(8 * n)
-        self._buf = buf
-        self._views = {f: np.frombuffer(buf, '<f8', n, o) for f, o in self.offsets.items()}
-
-    def encode(self, stamp_ns: int, **arrays: np.ndarray) -> bytes:
-        """CDR bytes at ``stamp_ns`` with the given field values."""
-        struct.pack_into('<iI', self._buf, 4, *divmod(int(stamp_ns), 1_000_000_000))
-        for field, values in arrays.items():
-            self._views[field][:] = values
-        return bytes(self._buf)
-
-
 def stamp_ns(data: bytes) -> int:
     """Stamp of a CDR ``Clock`` or of a message that starts with ``std_msgs/Header``.
 
     Raises:
         TrackError: too short or not little-endian CDR.
     """
-    if len(data) < 12 or data[:2] != b'\x00\x01':
-        raise TrackError(f'malformed message: not a little-endian CDR message with a stamp '
-                         f'({len(data)} bytes)')
-    sec, nsec = struct.unpack_from('<iI', data, 4)
-    return sec * 1_000_000_000 + nsec
+    try:
+        return decode_stamp_ns(data)
+    except NodeError as exc:
+        raise TrackError(f'malformed message: {exc}') from None
 
 
 # -------------------------------------------------------------- core logic
@@ -300,72 +237,6 @@ def build_excitation(preset: str, speed: float, axle_offsets: Sequence[float], s
 
 # ------------------------------------------------------------- spin (copy)
 
-class _StopFlag:
-    """SIGINT/SIGTERM -> flag (a second signal raises KeyboardInterrupt)."""
-
-    def __init__(self) -> None:
-        self.requested = 0
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, self._handle)
-
-    def _handle(self, signum: int, _frame: object) -> None:
-        self.requested += 1
-        if self.requested > 1:
-            raise KeyboardInterrupt
-
-    def __bool__(self) -> bool:
-        return self.requested > 0
-
-
-def spin_lean(node: Any, until: Callable[[], bool], max_wait: float = 0.1,
-              service_period: float = 0.25, tick: Callable[[float], None] | None = None) -> None:
-    """Dispatch the node's subscription callbacks from one low-level wait set.
-
-    Services and timers (parameter services) run through a stock executor
-    every ``service_period`` s; ``tick(now)`` after every wake-up (at most
-    ``max_wait`` apart). Returns when ``until()`` is true.
-
-    Raises:
-        ExternalShutdownException: the context was shut down.
-    """
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-    context = node.context
-    services = SingleThreadedExecutor(context=context)
-    services.add_node(node)
-    subs = [(s.handle, s.msg_type, bool(s.raw), s.callback) for s in node.subscriptions]
-    wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, context.handle)
-    next_service = 0.0
-    try:
-        while not until():
-            if not context.ok():
-                raise ExternalShutdownException()
-            wait_set.clear_entities()
-            for handle, _, _, _ in subs:
-                wait_set.add_subscription(handle)
-            wait_set.wait(int(max_wait * 1e9))
-            for index, (handle, msg_type, raw, callback) in enumerate(subs):
-                if wait_set.is_ready('subscription', index):
-                    while (taken := handle.take_message(msg_type, raw)) is not None:
-                        callback(taken[0])
-            now = time.monotonic()
-            if tick is not None:
-                tick(now)
-            if now >= next_service:
-                next_service = now + service_period
-                services.spin_once(timeout_sec=0.0)
-    finally:
-        services.shutdown(timeout_sec=0.0)
-
-
-def _cpu_seconds() -> float:
-    import resource
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
-
-
-# -------------------------------------------------------------------- node
-
 def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any = None,
                     parameter_overrides: Sequence[Any] | None = None) -> Any:
     """Create the track node (rclpy imported here).
@@ -384,7 +255,6 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
     """
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -426,10 +296,9 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
                                           p['config_file'])
             n_samples = int(round(p['duration'] / p['step'])) + 1
             self.table = TrackTable(excitation, float(p['step']), n_samples)
-            self.codec = JointStateCdr(joint_names(len(offsets)), ('position', 'velocity'), FRAME_ID)
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
+            self.codec = JointStateCodec(joint_names(len(offsets)), ('position', 'velocity'),
+                                         FRAME_ID)
+            qos = graph_qos()
             self.pub = self.create_publisher(JointState, TRACK_TOPIC, qos)
             topic, msg_type = ((CLOCK_TOPIC, Clock) if p['follow'] == 'clock'
                                else (STATE_TOPIC, JointState))
@@ -437,9 +306,7 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
             self.sub = self.create_subscription(msg_type, topic, self.on_time, qos, raw=True)
             self.counts = {'published': {TRACK_TOPIC: 0}, 'received': {topic: 0}, 'refused': {}}
             self.refusal_first: dict[str, str] = {}
-            self.last_time: float | None = None
-            self.silent = False
-            self.silences = 0
+            self.time_watch = SilenceWatch(p['state_timeout'])  # the plant, via /clock or states
             self.get_logger().info(
                 f'track ready: preset {p["preset"]}, V = {excitation.speed:.6g} m/s, '
                 f'{len(offsets)} axles, seed {p["seed"]}/{p["realization"]}, '
@@ -447,32 +314,29 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
 
         def start(self) -> None:
             want = int(self.p['wait_subscribers'])
-            deadline = time.monotonic() + float(self.p['startup_timeout'])
-            while (self.pub.get_subscription_count() < want and time.monotonic() < deadline
-                   and not self.stop):
-                time.sleep(0.01)
-            if self.pub.get_subscription_count() < want:
+            if wait_for_matches(self, [(self.pub, want)], timeout=float(self.p['startup_timeout']),
+                                stop=self.stop):
                 self.get_logger().warning(
                     f'starting with {self.pub.get_subscription_count()}/{want} subscribers on {TRACK_TOPIC}')
 
         def finished(self) -> bool:
             return False
 
-        def tick(self, now: float) -> None:
+        def lean_deadline(self) -> float | None:
+            """When the plant counts as silent (for :class:`~tankcar_ros.executor.LeanExecutor`)."""
+            return self.time_watch.deadline()
+
+        def lean_tick(self, now: float) -> None:
             """No time stamp for ``state_timeout`` s after the first: the plant is gone (log once)."""
-            if (self.last_time is not None and not self.silent
-                    and now - self.last_time > float(self.p['state_timeout'])):
-                self.silent = True
-                self.silences += 1
+            waited = self.time_watch.check(now)
+            if waited is not None:
                 self.get_logger().warning(
-                    f'no message on {self.follow_topic} for {now - self.last_time:.2f} s '
+                    f'no message on {self.follow_topic} for {waited:.2f} s '
                     f'(plant node stopped or silent)')
 
         def on_time(self, data: bytes) -> None:
             self.counts['received'][self.follow_topic] += 1
-            self.last_time = time.monotonic()
-            if self.silent:
-                self.silent = False
+            if self.time_watch.heard(time.monotonic()):
                 self.get_logger().info(f'messages on {self.follow_topic} again')
             beyond = self.table.beyond
             try:
@@ -495,20 +359,15 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
             self.counts['published'][TRACK_TOPIC] += 1
 
         def close(self) -> int:
-            from rclpy.duration import Duration
-            # bounded wait for the last messages to be acknowledged (the recorder)
-            if self.pub.get_subscription_count() and not self.pub.wait_for_all_acked(
-                    Duration(seconds=ACK_TIMEOUT)):
-                self.get_logger().warning(
-                    f'not all messages on {self.pub.topic_name} acknowledged within {ACK_TIMEOUT:g} s')
+            wait_for_acks(self, [self.pub])  # bounded: the recorder's acknowledgements
             if self.p['stats_file']:
                 path = Path(self.p['stats_file'])
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(json.dumps({'node': self.get_name(), 'counts': self.counts,
                                             'beyond_precomputed': self.table.beyond,
                                             'refusal_first': self.refusal_first,
-                                            'state_silences': self.silences,
-                                            'cpu_s': _cpu_seconds()},
+                                            'state_silences': self.time_watch.silences,
+                                            'cpu_s': cpu_seconds()},
                                            indent=2, sort_keys=True) + '\n')
             return 0
 
@@ -517,44 +376,7 @@ def make_track_node(stop: Any = None, *, node_name: str = 'track', context: Any 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the track node (``ros2 run tankcar_track track``); return the exit code."""
-    # discovery default of every tankcar process (tankcar_sim.rosenv, not importable here)
-    if not any(os.environ.get(v, '').strip()
-               for v in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS')):
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=list(args) if args is not None else None,
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopFlag()
-    node = None
-    code = 0
-    try:
-        node = make_track_node(stop)
-        node.start()
-        import gc  # startup heap out of the collector's reach: no ms-long full collections
-        gc.collect()
-        gc.freeze()
-        spin_lean(node, until=lambda: bool(stop), tick=node.tick)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (TrackError, ValueError, OSError, ParameterException) as exc:
-        # ValueError: the gains/track loaders' errors; ParameterException: a ROS
-        # parameter of the wrong type
-        print(f'track: error: {exc}', file=sys.stderr, flush=True)
-        code = 1
-    finally:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, signal.SIG_IGN)
-        try:
-            if node is not None:
-                code = max(code, node.close())
-                node.destroy_node()
-        finally:
-            rclpy.try_shutdown()
-    return code
+    return run_node(make_track_node, args, name='track')
 
 
 if __name__ == '__main__':

@@ -76,6 +76,8 @@ from typing import Any
 
 import numpy as np
 
+from tankcar_ros.silence import SilenceWatch
+
 from tankcar_sim import layout
 from tankcar_sim.nodes.common import (DIAGNOSTICS_TOPIC, ENABLE_TOPIC, JACK_COMMAND_TOPIC,
                                       JACK_FORCE_TOPIC, STATE_TOPIC, JointStateCodec, NodeError,
@@ -134,7 +136,7 @@ class ActuatorCore:
                 raise NodeError(f'{name} must be finite and > 0 s, got {value!r}')
         self.jack = jack
         self.timeout = float(timeout)
-        self.state_timeout = float(state_timeout)
+        self.state_watch = SilenceWatch(state_timeout)  # the plant, via its states
         self.clock = StepClock(dt if dt is not None else float(getattr(jack, 'dt', 1e-3)))
         self.codec = JointStateCodec(layout.JACK_NAMES, ('effort',))
         self.force_limit = float(getattr(getattr(jack, 'params', None), 'force_limit', math.inf))
@@ -143,8 +145,6 @@ class ActuatorCore:
         self.enabled = bool(enabled)
         self.last_answered = -1
         self.newest_state = -1
-        self.last_state_time: float | None = None
-        self.plant_silent = False
         self.pending: deque[tuple[int, float]] = deque()   # (step, time it arrived)
         self.engaged = False
         self.events: list[dict[str, Any]] = []               # watchdog engage / release, enable
@@ -206,10 +206,8 @@ class ActuatorCore:
     # --------------------------------------------------------------- logic
     def on_state(self, k: int, now: float) -> list[tuple[int, np.ndarray]]:
         """A state stamped step ``k`` arrived at ``now``."""
-        self.last_state_time = now
         self.newest_state = max(self.newest_state, k)
-        if self.plant_silent:
-            self.plant_silent = False
+        if self.state_watch.heard(now):
             self._input_event({'event': 'state_back', 'step': k, 'wall': now})
         if k <= self.last_answered or any(p == k for p, _ in self.pending):
             return []
@@ -257,19 +255,18 @@ class ActuatorCore:
     def deadline(self) -> float | None:
         """Wall time of the next check: a pending state's watchdog, or the plant-silence timeout."""
         d = self.pending[0][1] + self.timeout if self.pending else None
-        if self.last_state_time is not None and not self.plant_silent:
-            silent_at = self.last_state_time + self.state_timeout
+        silent_at = self.state_watch.deadline()
+        if silent_at is not None:
             d = silent_at if d is None else min(d, silent_at)
         return d
 
     def poll(self, now: float) -> list[tuple[int, np.ndarray]]:
         """Engage the watchdog if the oldest pending state waited longer than the timeout;
         note a silent plant (no state for ``state_timeout``)."""
-        if (self.last_state_time is not None and not self.plant_silent
-                and now - self.last_state_time > self.state_timeout):
-            self.plant_silent = True
+        waited = self.state_watch.check(now)
+        if waited is not None:
             self._input_event({'event': 'state_silent', 'step': self.newest_state, 'wall': now,
-                               'silent_s': now - self.last_state_time})
+                               'silent_s': waited})
         if not self.pending or now < self.pending[0][1] + self.timeout:
             return []
         self.engaged = True
@@ -412,10 +409,10 @@ def make_actuator_node(stop: StopFlag | None = None, *, node_name: str = 'actuat
         # --------------------------------------------------------- receive
         def on_state(self, data: bytes) -> None:
             self.counts['received'][STATE_TOPIC] += 1
-            was_silent = self.core.plant_silent
+            was_silent = self.core.state_watch.silent
             self._publish(self.core.state_message(data, time.monotonic()))
             self._after_input(STATE_TOPIC)
-            if was_silent and not self.core.plant_silent:
+            if was_silent and not self.core.state_watch.silent:
                 self._input_events()
 
         def on_command(self, data: bytes) -> None:

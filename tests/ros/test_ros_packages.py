@@ -1,0 +1,62 @@
+"""The packages depend one way: tankcar_ros on none of ours; track and lqr on tankcar_ros only; sim on all."""
+from __future__ import annotations
+
+import ast
+
+import pytest
+from rosutil import PACKAGES, REPO
+
+#: Which of our packages each package may import.
+ALLOWED = {
+    'tankcar_ros': set(),
+    'tankcar_track': {'tankcar_ros'},
+    'tankcar_lqr': {'tankcar_ros'},
+    'tankcar_sim': {'tankcar_ros', 'tankcar_track', 'tankcar_lqr'},
+}
+
+
+def _imported_packages(pkg: str) -> dict[str, set[str]]:
+    """Our packages imported by each module of ``pkg`` (top-level and function-level imports)."""
+    found: dict[str, set[str]] = {}
+    for path in sorted((REPO / 'src' / pkg / pkg).rglob('*.py')):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split('.')[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module.split('.')[0])
+        found[str(path.relative_to(REPO))] = {n for n in names if n in PACKAGES and n != pkg}
+    return found
+
+
+def test_allowed_table_covers_every_package():
+    assert set(ALLOWED) == set(PACKAGES)
+
+
+@pytest.mark.parametrize('pkg', PACKAGES)
+def test_package_imports_only_what_it_may(pkg):
+    modules = _imported_packages(pkg)
+    assert modules, f'no modules found for {pkg}'
+    bad = {m: sorted(used - ALLOWED[pkg]) for m, used in modules.items() if used - ALLOWED[pkg]}
+    assert not bad, f'{pkg} imports packages it must not depend on: {bad}'
+
+
+def test_track_and_lqr_nodes_use_the_shared_ros_plumbing():
+    for pkg in ('tankcar_track', 'tankcar_lqr'):
+        assert 'tankcar_ros' in _imported_packages(pkg)[f'src/{pkg}/{pkg}/node.py'], pkg
+
+
+def test_silence_watch_reports_a_silence_once_and_the_return():
+    from tankcar_ros.errors import NodeError
+    from tankcar_ros.silence import SilenceWatch
+    watch = SilenceWatch(1.0)
+    assert watch.deadline() is None and watch.check(100.0) is None  # nothing heard yet
+    assert watch.heard(10.0) is False and watch.deadline() == 11.0
+    assert watch.check(11.0) is None  # not *longer* than the timeout yet
+    assert watch.check(11.5) == 1.5 and watch.silent and watch.silences == 1
+    assert watch.check(12.0) is None and watch.deadline() is None  # reported once
+    assert watch.heard(13.0) is True and not watch.silent and watch.deadline() == 14.0
+    assert SilenceWatch(float('inf')).heard(0.0) is False  # inf: never silent
+    for bad in (0, -1.0, float('nan'), True, '1'):
+        with pytest.raises(NodeError, match='silence timeout must be > 0 s'):
+            SilenceWatch(bad)
