@@ -133,7 +133,9 @@ def test_watchdog_drops_to_passive_when_the_controller_is_killed_and_recovers(
     procs['controller'].signal(signal.SIGKILL)
     killed_at = time.monotonic()
     assert procs['controller'].wait(timeout=5) == -signal.SIGKILL
-    time.sleep(1.0)
+    # 2 s, not 1: a SIGKILLed reader can stall its publishers for 1 s (FastDDS shared
+    # memory, docs/safety.md), which leaves fewer states to answer passively
+    time.sleep(2.0)
     restarted = _start_plan(plan, ['controller'], ros_processes, env,
                             controller='controller-restarted')['controller']
     restarted.wait_for_line('controller ready', timeout=30)
