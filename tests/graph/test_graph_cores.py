@@ -121,6 +121,29 @@ def test_watchdog_ramps_to_zero_and_releases_on_the_next_command():
     assert k == 201 and np.all(force > forces[-1])
 
 
+def test_command_that_overtook_its_state_during_the_e_stop_is_applied_on_enable():
+    jack, reference = _jack(), _jack()
+    core = ActuatorCore(jack, timeout=0.05)
+    codec = JointStateCodec(layout.JACK_NAMES, ('effort',))
+    core.on_state(0, now=0.0)
+    assert len(core.on_command(0, np.full(4, 100.0), now=0.0)) == 1
+    reference.step(np.full(4, 100.0))
+    assert core.set_enabled(False, now=0.001) == []
+    # command 1 arrives before state 1, while disabled: refused, not applied
+    assert core.command_message(codec.encode(1_000_000, effort=np.full(4, 7.0)), now=0.002) == []
+    assert core.refusals.counts['disabled'] == 1
+    (k, force), = core.set_enabled(True, now=0.003)  # enabled: step 1 gets its command
+    assert k == 1 and np.array_equal(force, reference.step(np.full(4, 7.0)))
+    assert core.on_state(1, now=0.004) == [] and not core.pending  # answered already
+    assert core.poll(now=1.0) == [] and not core.engaged  # no watchdog for step 1
+    # a command held for a step that was answered meanwhile (zero) is dropped
+    core.set_enabled(False, now=1.1)
+    core.command_message(codec.encode(3_000_000, effort=np.full(4, 9.0)), now=1.1)
+    core.on_state(2, now=1.2)  # disabled: answered with zero at once ...
+    core.on_state(3, now=1.2)  # ... through step 3
+    assert core.last_answered == 3 and core.set_enabled(True, now=1.3) == []
+
+
 def test_actuator_newer_command_supersedes_older_states_without_a_burst():
     jack, reference = _jack(), _jack()
     core = ActuatorCore(jack, timeout=1.0)

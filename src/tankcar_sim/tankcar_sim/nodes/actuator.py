@@ -146,6 +146,9 @@ class ActuatorCore:
         self.last_answered = -1
         self.newest_state = -1
         self.pending: deque[tuple[int, float]] = deque()   # (step, time it arrived)
+        # newest command refused while disabled for a step not answered yet
+        # (it can overtake its state; see set_enabled)
+        self._held: tuple[int, np.ndarray] | None = None
         self.engaged = False
         self.events: list[dict[str, Any]] = []               # watchdog engage / release, enable
         self.input_events: list[dict[str, Any]] = []         # plant silent / back
@@ -194,6 +197,8 @@ class ActuatorCore:
         if not self.enabled:
             self.refusals.refuse('disabled', f'command stamped step {k} while the jacks are '
                                  f'disabled (passive)')
+            if k > self.last_answered:
+                self._held = (k, np.array(command, dtype=float))
             return []
         if largest > self.force_limit:
             self.counts['clamped_commands'] += 1
@@ -241,15 +246,25 @@ class ActuatorCore:
         return out
 
     def set_enabled(self, enabled: bool, now: float) -> list[tuple[int, np.ndarray]]:
-        """Enable or disable (e-stop) the jacks; disabling answers a pending state with zero."""
+        """Enable or disable (e-stop) the jacks; disabling answers a pending state with zero.
+
+        Enabling applies the newest command refused while disabled if its step
+        is still unanswered: a command can reach the actuator before its own
+        state (the controller answered first); its state then arrives enabled,
+        and without the command it would wait for the watchdog (2 s in
+        lockstep) although its command came.
+        """
         enabled = bool(enabled)
         if enabled == self.enabled:
             return []
         self.enabled = enabled
         self.events.append({'event': 'enabled' if enabled else 'disabled',
                             'step': self.newest_state, 'wall': now})
+        held, self._held = self._held, None
         if not enabled and self.pending:
             return self._answer_zero_through(self.pending[-1][0], 'disabled_answers')
+        if enabled and held is not None and held[0] > self.last_answered:
+            return self.on_command(held[0], held[1], now)
         return []
 
     def deadline(self) -> float | None:
