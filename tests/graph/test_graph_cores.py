@@ -14,7 +14,8 @@ from tankcar_sim import layout
 from tankcar_sim.actuator import JackActuator, JackParams, load_jack_params
 from tankcar_sim.nodes.actuator import ActuatorCore
 from tankcar_sim.nodes.common import JointStateCodec, NodeError, encode_clock
-from tankcar_sim.nodes.plant import _W_ORDER, LoopStats, PlantStepper
+from tankcar_sim.nodes.plant import (_W_ORDER, HOUSEKEEPING_HOLD, LoopStats, PlantStepper,
+                                     housekeeping_due)
 
 
 def _gains(seed: int = 0) -> Gains:
@@ -232,6 +233,27 @@ class _FakePlant:
         self.Ad = np.eye(layout.N_STATES)
         self.Bd = np.ones((layout.N_STATES, layout.N_JACKS))
         self.Gd = np.ones((layout.N_STATES, layout.N_DISTURBANCES))
+
+
+def test_realtime_housekeeping_waits_for_the_answer_in_flight_but_not_for_ever():
+    # nothing in flight: the earlier of progress and diagnostics
+    assert housekeeping_due(5.0, 3.0, in_flight=False) == 3.0
+    # a state in flight: held, at most HOUSEKEEPING_HOLD (no answers at all: it still goes out)
+    assert housekeeping_due(5.0, 3.0, in_flight=True) == 3.0 + HOUSEKEEPING_HOLD
+    assert 0 < HOUSEKEEPING_HOLD <= 0.1
+
+
+def test_trajectory_file_carries_the_wall_times_row_for_row(tmp_path):
+    stepper = PlantStepper(_FakePlant(), 3, hold=True, record=True)
+    stepper.advance()
+    published = np.array([1.0, 1.001, 1.002, np.nan])
+    answered = np.array([1.0003, np.nan, 1.0024, np.nan])
+    path = stepper.save(tmp_path / 't.npz', 1e-3, wall_published=published,
+                        wall_answered=answered)
+    with np.load(path) as z:
+        assert z['t'].shape == (2,) and z['x'].shape == (2, layout.N_STATES)
+        assert np.array_equal(z['wall_published'], published[:2])
+        assert np.array_equal(z['wall_answered'], answered[:2], equal_nan=True)
 
 
 def test_loop_stats_from_known_times():

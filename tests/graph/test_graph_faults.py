@@ -156,6 +156,12 @@ def test_watchdog_drops_to_passive_when_the_controller_is_killed_and_recovers(
     assert actuator['core']['watchdog_answers'] > 500  # ~1 s or more of passive answers
 
     traj = np.load(plan.out / 'plant_trajectory.npz')
+    published, answered = traj['wall_published'], traj['wall_answered']
+    assert published[1] > answered[0]  # the pacing starts once state 0 is answered
+    latency = (answered - published)[~np.isnan(answered)]
+    loop = json.loads(plan.stats_path('plant').read_text())['loop']
+    assert latency.max() == loop['latency_s']['max']
+    assert latency.size == published.size - loop['answers_lost']
     force = np.max(np.abs(traj['u_applied']), axis=1)
     # realtime starts from zero force (and the chain may take a few hundred steps to connect)
     force = force[int(np.argmax(force > 10.0)):]

@@ -99,11 +99,13 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
     executor = None
     try:
         node = make_node(stop)
-        if hasattr(node, 'start'):
-            node.start()
+        # collect and build the loop before start(): a node's start may publish
+        # (the plant's state 0), and a full collection then would hold its answer
         freeze_heap()
         executor = LeanExecutor()
         executor.add_node(node)
+        if hasattr(node, 'start'):
+            node.start()
         executor.spin(until=node.finished, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -543,9 +543,13 @@ class _Process:
 
 
 #: SCHED_FIFO priority offset per node (recorder: normal scheduling). The
-#: state -> force chain gets the top priority; the track node's answer is
-#: needed only by the next step.
-_RT_OFFSET: dict[str, int | None] = {'plant': 0, 'controller': 2, 'actuator': 1, 'track': -1,
+#: state -> force chain shares one priority: a woken node of a higher one
+#: preempted its publisher inside ``publish()`` (the plant's state publish
+#: took 190 us instead of 64); at one priority it runs on the other core.
+#: Measured in paired 5 s runs: latency p99 0.69-0.90 ms in 11 of 11 runs,
+#: against 0.85-1.60 ms with the staggered 22/21/20. The track node's answer
+#: is needed only by the next step.
+_RT_OFFSET: dict[str, int | None] = {'plant': 0, 'controller': 0, 'actuator': 0, 'track': -1,
                                      'recorder': None}
 
 

@@ -58,7 +58,9 @@ params_digest : str
 stats_file : str
     Write loop statistics and message counts as JSON at exit.
 trajectory_file : str
-    Write the trajectory (t, x, u_applied, w) as ``.npz`` at exit.
+    Write the trajectory (t, x, u_applied, w) as ``.npz`` at exit, with
+    ``wall_published`` / ``wall_answered``: when state k was published and
+    its applied force arrived (``time.perf_counter`` s, NaN = never).
 progress_period : float
     Wall seconds between progress log lines (0 = none; default 1).
 diagnostics_period : float
@@ -99,7 +101,8 @@ from tankcar_sim.nodes.common import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JACK_FORCE
                                       publish_diagnostic, run_node, track_joint_names,
                                       wait_for_acks, wait_for_matches, write_json)
 
-__all__ = ['MODES', 'PlantStepper', 'ValidityMonitor', 'LoopStats', 'make_plant_node', 'main']
+__all__ = ['MODES', 'PlantStepper', 'ValidityMonitor', 'LoopStats', 'housekeeping_due',
+           'make_plant_node', 'main']
 
 #: Stepping modes of the plant.
 MODES: tuple[str, ...] = ('lockstep', 'realtime')
@@ -107,6 +110,25 @@ MODES: tuple[str, ...] = ('lockstep', 'realtime')
 #: Realtime: wall seconds past its due time the plant waits for the answer
 #: to the last state before it finishes.
 REALTIME_LAST_ANSWER_WAIT = 0.1
+
+#: Realtime: progress lines and loop diagnostics (~1 ms of work) wait for the
+#: answer to the state in flight, which would wait for them otherwise; at
+#: most this many seconds (no answers at all: they still go out).
+HOUSEKEEPING_HOLD = 0.1
+
+
+def housekeeping_due(next_progress: float, next_diag: float, in_flight: bool) -> float:
+    """When the realtime plant may write its progress line / loop diagnostics.
+
+    Args:
+        next_progress, next_diag: when each is due (``time.monotonic`` s).
+        in_flight: the newest state is not answered yet.
+
+    Returns:
+        The earlier of the two, plus :data:`HOUSEKEEPING_HOLD` while a state
+        is in flight (its answer comes first; an answer arriving ends the hold).
+    """
+    return min(next_progress, next_diag) + (HOUSEKEEPING_HOLD if in_flight else 0.0)
 
 
 def _w_order() -> np.ndarray:
@@ -297,8 +319,13 @@ class PlantStepper:
         self.k += 1
         return True
 
-    def save(self, path: str | Path, dt: float) -> Path:
+    def save(self, path: str | Path, dt: float, **extra: np.ndarray) -> Path:
         """Write the recorded trajectory as ``.npz`` (t, x, u_applied, w, state_names).
+
+        Args:
+            path: the ``.npz`` file.
+            dt: step, s (for ``t``).
+            **extra: more arrays of one row per state, cut to the same rows.
 
         Raises:
             NodeError: the stepper was not recording.
@@ -309,7 +336,8 @@ class PlantStepper:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, t=np.arange(n) * dt, x=self.xs[:n], u_applied=self.us[:n], w=self.ws[:n],
-                 state_names=np.array(layout.STATE_NAMES))
+                 state_names=np.array(layout.STATE_NAMES),
+                 **{name: np.asarray(a)[:n] for name, a in extra.items()})
         return path
 
 
@@ -598,6 +626,7 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
             self.validity_final_sent = False
             self.last_force_time = math.inf  # realtime: monotonic time of the last accepted force
             self.jacks_passive = False  # realtime: no force within input_timeout
+            self.warming_up = False     # realtime: waiting for the answer to state 0
             self.input_events: list[dict[str, Any]] = []
             self.get_logger().info(
                 f'plant ready: scenario {self.scenario.name}, {p["mode"]}, '
@@ -631,7 +660,11 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                               if self.realtime and self.p['diagnostics_period'] > 0 else math.inf)
             self.publish_state()
             if self.realtime:
-                self.next_due = time.monotonic() + self.scenario.dt
+                # the pacing starts when state 0 is answered (at most input_timeout
+                # later): the chain's first message is slow (DDS and Python warm-up),
+                # and a late start would make states 1, 2, ... queue behind it
+                self.next_due = time.monotonic() + float(self.p['input_timeout'])
+                self.warming_up = True
                 self.last_force_time = time.monotonic()
 
         def finished(self) -> bool:
@@ -647,7 +680,10 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
             if self.p['stats_file']:
                 write_json(self.p['stats_file'], summary)
             if self.p['trajectory_file'] and self.started:
-                self.stepper.save(self.p['trajectory_file'], self.scenario.dt)
+                # wall times (perf_counter, s) of each state's publish and its answer
+                self.stepper.save(self.p['trajectory_file'], self.scenario.dt,
+                                  wall_published=self.stats.published,
+                                  wall_answered=self.stats.answered)
             if self.started:
                 s = summary['loop']
                 rate = s['achieved_rate_hz']
@@ -679,9 +715,9 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
             stamp = self.clock.stamp_ns(k)
             self.state_pub.publish(self.state_codec.encode(stamp, position=x[:layout.N_DOF],
                                                            velocity=x[layout.N_DOF:]))
-            self.clock_pub.publish(encode_clock(stamp))
-            self.t_sent = time.perf_counter()
+            self.t_sent = time.perf_counter()  # latency counts from here, not after /clock
             self.stats.on_publish(k, self.t_sent)
+            self.clock_pub.publish(encode_clock(stamp))
             c = self.counts['published']
             c[STATE_TOPIC] += 1
             c[CLOCK_TOPIC] += 1
@@ -695,6 +731,9 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 self.stats.on_answer(self.stepper.force_k, time.perf_counter())
                 if self.realtime:
                     self.last_force_time = time.monotonic()
+                    if self.warming_up:
+                        self.warming_up = False
+                        self.next_due = self.last_force_time + self.scenario.dt
                     if self.jacks_passive:
                         self._jacks_back()
                 self._lockstep_advance()
@@ -792,9 +831,10 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 return None
             if self.realtime:
                 due = self.next_due
-                if self.stepper.k >= self.stepper.n_steps and self.stepper.force_k < self.stepper.k:
-                    due = self.next_due + REALTIME_LAST_ANSWER_WAIT  # no busy wait at the end
-                return min(due, self.next_progress, self.next_diag)
+                in_flight = self.stepper.force_k < self.stepper.k
+                if in_flight and self.stepper.k >= self.stepper.n_steps:
+                    due += REALTIME_LAST_ANSWER_WAIT  # no busy wait at the end
+                return min(due, housekeeping_due(self.next_progress, self.next_diag, in_flight))
             return min(time.monotonic() + 0.5, self.next_progress)  # timeout checks
 
         def lean_tick(self, now: float) -> None:
@@ -804,6 +844,9 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 waiting_last = (self.stepper.k >= self.stepper.n_steps
                                 and self.stepper.force_k < self.stepper.k
                                 and now < self.next_due + REALTIME_LAST_ANSWER_WAIT)
+                if self.warming_up:  # state 0 unanswered within input_timeout: go on
+                    self.warming_up = False
+                    self.next_due = now
                 if not waiting_last:
                     self.next_due += self.scenario.dt
                     if now - self.next_due > 1.0:  # fell > 1 s behind: resynchronise
@@ -818,6 +861,9 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 waited = time.perf_counter() - self.t_sent
                 if waited > self.p['timeout']:
                     self.error = self._timeout_message(waited)
+            if self.realtime and now < housekeeping_due(
+                    self.next_progress, self.next_diag, self.stepper.force_k < self.stepper.k):
+                return
             if now >= self.next_progress:
                 self.next_progress = now + float(self.p['progress_period'])
                 self._log_progress()
