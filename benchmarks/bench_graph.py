@@ -25,7 +25,8 @@ Figures (all measured in the same run, paper scenario, LQR car, 1 ms steps):
   recorder, ``REALTIME_RUNS`` runs; the figures are those of the run with
   the median p99 latency, ``realtime_latency_p99_runs_s`` all runs' p99:
   achieved rate, period p50/p99, period jitter p99, state -> applied-force
-  latency p50/p99/max (target p99 < 1 ms), answers late (after the next
+  latency p50/p99/max (target p99 < 1 ms; from the return of the state's
+  ``publish()``, whose own p50/p99 are ``realtime_state_publish_*``), answers late (after the next
   step was due), states never answered, and commands lost between
   controller and actuator (published - received, summed over the runs);
 * every run's bag is checked: ``*_bag_complete`` = recorded == published for
@@ -149,6 +150,9 @@ def run() -> dict:
             'realtime_latency_p99_s': loop['latency_s']['p99'],
             'realtime_latency_p99_runs_s': p99s,
             'realtime_latency_max_s': loop['latency_s']['max'],
+            # time inside the state's publish(), before the latency clock starts
+            'realtime_state_publish_p50_s': loop['state_publish_s']['p50'],
+            'realtime_state_publish_p99_s': loop['state_publish_s']['p99'],
             'realtime_answers_late': loop['answers_late'],
             'realtime_answers_lost': loop['answers_lost'],
             'realtime_commands_lost': lost,

@@ -261,7 +261,7 @@ def test_loop_stats_from_known_times():
     publish = [0.0, 0.001, 0.002, 0.0035, 0.0045]
     answer = [0.0002, 0.0012, 0.0025, None, 0.0047]  # step 2 late? no: 0.0025 < 0.0035
     for k, (p, a) in enumerate(zip(publish, answer)):
-        stats.on_publish(k, p)
+        stats.on_publish(k, p, began=p - 1e-4 * (k + 1))
         if a is not None:
             stats.on_answer(k, a)
     stats.on_answer(1, 0.9)  # a duplicate answer does not move the first arrival
@@ -270,6 +270,7 @@ def test_loop_stats_from_known_times():
     assert s['achieved_rate_hz'] == pytest.approx(4 / 0.0045)
     assert s['latency_s']['max'] == pytest.approx(0.0005)
     assert s['period_s']['max'] == pytest.approx(0.0015)
+    assert s['state_publish_s']['max'] == pytest.approx(5e-4)  # inside publish(), not in latency
     stats.on_answer(3, 0.0050)  # after state 4 was published: late
     assert stats.summary()['answers_late'] == 1
 

@@ -467,11 +467,14 @@ class LoopStats:
         self.dt = float(dt)
         self.published = np.full(n_steps + 1, np.nan)
         self.answered = np.full(n_steps + 1, np.nan)
+        self.publish_call = np.full(n_steps + 1, np.nan)
 
-    def on_publish(self, k: int, now: float) -> None:
-        """State k published at ``now``."""
+    def on_publish(self, k: int, now: float, began: float | None = None) -> None:
+        """State k published at ``now`` (its ``publish()`` returned; called at ``began``)."""
         if 0 <= k < self.published.size:
             self.published[k] = now
+            if began is not None:
+                self.publish_call[k] = now - began
 
     def on_answer(self, k: int, now: float) -> None:
         """First applied force for state k arrived at ``now``."""
@@ -498,6 +501,7 @@ class LoopStats:
             'period_s': percentiles(periods),
             'period_jitter_s': percentiles(np.abs(periods - self.dt)),
             'latency_s': percentiles(latency),
+            'state_publish_s': percentiles(self.publish_call[~np.isnan(self.publish_call)]),
             'answers_late': late,
             'answers_lost': lost,
         }
@@ -713,10 +717,12 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
             k = self.stepper.k
             x = self.stepper.x
             stamp = self.clock.stamp_ns(k)
-            self.state_pub.publish(self.state_codec.encode(stamp, position=x[:layout.N_DOF],
-                                                           velocity=x[layout.N_DOF:]))
+            data = self.state_codec.encode(stamp, position=x[:layout.N_DOF],
+                                           velocity=x[layout.N_DOF:])
+            began = time.perf_counter()
+            self.state_pub.publish(data)
             self.t_sent = time.perf_counter()  # latency counts from here, not after /clock
-            self.stats.on_publish(k, self.t_sent)
+            self.stats.on_publish(k, self.t_sent, began)
             self.clock_pub.publish(encode_clock(stamp))
             c = self.counts['published']
             c[STATE_TOPIC] += 1
