@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import ast
+import signal
+import subprocess
+import sys
 
 import pytest
 from rosutil import PACKAGES, REPO
@@ -60,3 +63,35 @@ def test_silence_watch_reports_a_silence_once_and_the_return():
     for bad in (0, -1.0, float('nan'), True, '1'):
         with pytest.raises(NodeError, match='silence timeout must be > 0 s'):
             SilenceWatch(bad)
+
+
+_TEARDOWN_SCRIPT = """
+import signal, sys, time
+from tankcar_ros.process import arm_teardown_alarm
+arm_teardown_alarm(1)
+if sys.argv[1] == 'finishes':
+    signal.alarm(0)  # the teardown returned in time: run_node cancels the alarm
+time.sleep(3)  # a teardown call that does not return
+sys.exit(0)
+"""
+
+
+@pytest.mark.parametrize('case,status', [('hangs', -signal.SIGALRM), ('finishes', 0)])
+def test_teardown_alarm_ends_a_hung_teardown_and_only_that(case, status):
+    from tankcar_ros.process import TEARDOWN_SIGNAL
+    assert TEARDOWN_SIGNAL == signal.SIGALRM
+    done = subprocess.run([sys.executable, '-c', _TEARDOWN_SCRIPT, case], timeout=60,
+                          capture_output=True, text=True)
+    assert done.returncode == status, done.stderr
+
+
+def test_graph_runner_reports_a_hung_teardown_as_a_warning_not_a_failure(tmp_path):
+    from types import SimpleNamespace
+
+    from tankcar_sim.graph import GraphResult
+    plan = SimpleNamespace(config=SimpleNamespace(mode='realtime'), gains_meta={})
+    result = GraphResult(plan=plan, exit_codes={'plant': 0, 'controller': -signal.SIGALRM},
+                         stats={}, wall_time_s=1.0, loop_time_s=1.0, steps_per_second=1000.0,
+                         summary_path=tmp_path / 'graph.json')
+    warnings = result.warnings()
+    assert any('teardown of controller hung' in w and 'SIGALRM' in w for w in warnings), warnings

@@ -17,7 +17,8 @@ from tankcar_ros.errors import NodeError
 from tankcar_ros.executor import LeanExecutor, StopFlag
 
 __all__ = ['DEFAULT_DISCOVERY_RANGE', 'DISCOVERY_VARIABLES', 'user_chose_discovery',
-           'apply_discovery_default', 'cpu_seconds', 'freeze_heap', 'run_node']
+           'apply_discovery_default', 'arm_teardown_alarm', 'cpu_seconds', 'freeze_heap',
+           'run_node', 'TEARDOWN_SIGNAL', 'TEARDOWN_TIMEOUT']
 
 #: Discovery range applied when the user set none.
 DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
@@ -63,6 +64,30 @@ def freeze_heap() -> None:
     import gc
     gc.collect()
     gc.freeze()
+
+
+#: Seconds the middleware teardown (``destroy_node``, ``rclpy`` shutdown) may
+#: take once a node has closed (statistics written, last messages
+#: acknowledged). Rarely FastDDS's teardown never returns (seen about once in
+#: 50 realtime graph runs, and in a test's helper process); the process then
+#: ends itself with :data:`TEARDOWN_SIGNAL`, whose default action needs no
+#: Python (the stuck call may hold the GIL), instead of hanging until SIGKILL.
+TEARDOWN_TIMEOUT = 5
+
+#: The signal that ends a node whose teardown hung (exit status ``-SIGALRM``).
+TEARDOWN_SIGNAL = signal.SIGALRM
+
+
+def arm_teardown_alarm(timeout: int = TEARDOWN_TIMEOUT) -> None:
+    """End this process with :data:`TEARDOWN_SIGNAL` in ``timeout`` s unless ``signal.alarm(0)``.
+
+    For the middleware teardown after a node's work is complete: its
+    outputs are written, so ending the process loses nothing but the
+    teardown itself (FastDDS shared-memory files may remain in /dev/shm, as
+    after a SIGKILL).
+    """
+    signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
+    signal.alarm(int(timeout))
 
 
 def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = None,
@@ -125,11 +150,14 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
                 except Exception as exc:  # noqa: BLE001 - report, keep shutting down
                     print(f'{name}: error while closing: {exc}', file=sys.stderr, flush=True)
                     code = max(code, 1)
+            arm_teardown_alarm()
+            if node is not None:
                 node.destroy_node()
             if executor is not None:
                 executor.shutdown()
         finally:
             rclpy.try_shutdown()
+            signal.alarm(0)
             for signum in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(signum, signal.SIG_DFL)
     return code

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from tankcar_ros.process import TEARDOWN_SIGNAL, TEARDOWN_TIMEOUT
 from tankcar_sim import layout
 
 __all__ = ['GraphError', 'CONTROLLERS', 'MODES', 'NODES', 'GraphConfig', 'GraphPlan',
@@ -294,6 +295,10 @@ class GraphResult:
         if validity:
             out.append(f'model outside its validity (flange contact / Y/Q beyond the limit): '
                        f'{validity} steps')
+        hung = sorted(n for n, c in self.exit_codes.items() if c == -TEARDOWN_SIGNAL)
+        if hung:
+            out.append(f'middleware teardown of {", ".join(hung)} hung after the node had closed '
+                       f'(outputs complete); ended after {TEARDOWN_TIMEOUT} s by SIGALRM')
         passive = [e for e in self.stats.get('plant', {}).get('input_events', [])
                    if e.get('event') == 'jacks_passive']
         if passive:
@@ -679,7 +684,9 @@ def run_graph(config: GraphConfig, progress: Callable[[str], None] | None = None
     wall = time.perf_counter() - started
     codes = {n: p.popen.returncode for n, p in procs.items()}
     if error is None:
-        bad = [n for n, c in codes.items() if c != 0]
+        # -SIGALRM: the node had closed (outputs written), then its middleware
+        # teardown hung and ended it (tankcar_ros.process.arm_teardown_alarm)
+        bad = [n for n, c in codes.items() if c not in (0, -TEARDOWN_SIGNAL)]
         if bad:
             error = _failure(procs[bad[0]], codes[bad[0]], 'did not stop cleanly')
     result = _result(plan, codes, wall, single_process=False)

@@ -56,6 +56,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from tankcar_sim import bag as bagcore
+from tankcar_ros.process import arm_teardown_alarm
 from tankcar_sim.rosenv import apply_discovery_default
 
 #: Longest blocking wait of the spin loop (s); adds to the SIGKILL loss bound.
@@ -283,13 +284,13 @@ def main(args: Sequence[str] | None = None) -> int:
     finally:
         for s in previous:  # a further Ctrl-C must not cut the bag's close short
             signal.signal(s, signal.SIG_IGN)
-        if node is not None and hasattr(node, 'writer'):
-            if node.writer.is_open:
-                node.close()
-            node.destroy_node()
-        elif node is not None:
+        if node is not None and hasattr(node, 'writer') and node.writer.is_open:
+            node.close()
+        arm_teardown_alarm()  # the bag is closed: a hung middleware teardown must not hold us
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.alarm(0)
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
