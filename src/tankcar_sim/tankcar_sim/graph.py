@@ -129,6 +129,11 @@ class GraphConfig:
             stays a normal process). ``None`` = 20 in realtime mode when the
             system allows it (else normal scheduling, with a note in the
             summary), 0 in lockstep; 0 = never.
+        pm_qos: hold a 0 us CPU wake-up latency request on
+            ``/dev/cpu_dma_latency`` while the graph runs
+            (:class:`CpuWakeLatencyHold`). ``None`` = whenever the device can
+            be written (else a note in the summary); ``True`` = required
+            (error if not possible); ``False`` = never.
         overwrite: remove the outputs of a previous run in ``out`` first
             (``bag/``, ``logs/``, ``stats/``, ``params/``); otherwise an
             existing ``out/bag`` is an error.
@@ -162,6 +167,7 @@ class GraphConfig:
     watchdog_timeout: float = 0.0
     plant_trajectory: bool = False
     rt_priority: int | None = None
+    pm_qos: bool | None = None
     overwrite: bool = False
     env: Mapping[str, str] | None = None
     discovery_range: str | None = None
@@ -179,6 +185,8 @@ class GraphConfig:
         if self.rt_priority is not None and not (isinstance(self.rt_priority, int)
                                                  and 0 <= self.rt_priority <= 99):
             raise GraphError(f'rt_priority must be an int in 0..99, got {self.rt_priority!r}')
+        if self.pm_qos not in (None, True, False):
+            raise GraphError(f'pm_qos must be None, True or False, got {self.pm_qos!r}')
         if not self.watchdog_timeout >= 0:
             raise GraphError(f'watchdog_timeout must be >= 0 s, got {self.watchdog_timeout!r}')
         if self.discovery_range is not None:
@@ -216,6 +224,7 @@ class GraphPlan:
     nodes: tuple[str, ...]
     commands: dict[str, list[str]] = field(default_factory=dict)
     scheduling: str = 'normal scheduling'
+    cpu_idle: str = 'not held'
     discovery_range: str = ''
 
     @property
@@ -271,6 +280,7 @@ class GraphResult:
             'published': published_counts(self.stats),
             'commands': dict(self.plan.commands),
             'scheduling': self.plan.scheduling,
+            'cpu_idle': self.plan.cpu_idle,
             'discovery_range': self.plan.discovery_range,
             'warnings': self.warnings(),
         }
@@ -585,6 +595,63 @@ def rt_priorities(config: GraphConfig) -> tuple[dict[str, int], str]:
     return prios, f'SCHED_FIFO {prios}'
 
 
+#: The PM QoS device: while a process holds it open with a value written,
+#: the kernel keeps CPU wake-up latency at or below that many microseconds.
+CPU_DMA_LATENCY = Path('/dev/cpu_dma_latency')
+
+
+class CpuWakeLatencyHold:
+    """A PM QoS request of 0 us CPU wake-up latency, held until :meth:`release`.
+
+    Written to :data:`CPU_DMA_LATENCY` as ``cyclictest`` does: idle CPUs
+    poll instead of halting, so the chain's next wake-up does not pay for
+    leaving an idle state (on this VM a halted vCPU is woken by the host).
+    Measured in paired 5 s runs: realtime latency p50 0.435-0.475 ms
+    against 0.530-0.570 ms, p99 0.75-1.18 ms against 1.02-1.49 ms, the
+    state's publish 39 us against 60 us (4 pairs); lockstep 1406-1536
+    steps/s against 1049-1083 (3 pairs). The kernel drops the request when
+    the file is closed, also if this process dies.
+
+    Attributes:
+        note: what was decided (``graph.json`` ``cpu_idle``).
+    """
+
+    def __init__(self, fd: int | None, note: str) -> None:
+        self._fd = fd
+        self.note = note
+
+    def release(self) -> None:
+        """Drop the request (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def hold_cpu_awake(config: GraphConfig, device: Path = CPU_DMA_LATENCY) -> CpuWakeLatencyHold:
+    """Hold CPUs awake for the run unless ``config.pm_qos`` is False (``None``: if possible).
+
+    Raises:
+        GraphError: ``pm_qos=True`` and the device cannot be written.
+    """
+    import struct
+    if config.pm_qos is False:
+        return CpuWakeLatencyHold(None, 'not held')
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as exc:
+        if config.pm_qos:
+            raise GraphError(f'pm_qos: cannot open {device}: {exc.strerror}') from None
+        return CpuWakeLatencyHold(None, f'not held ({device}: {exc.strerror})')
+    try:
+        os.write(fd, struct.pack('i', 0))
+    except OSError as exc:
+        os.close(fd)
+        if config.pm_qos:
+            raise GraphError(f'pm_qos: cannot write {device}: {exc.strerror}') from None
+        return CpuWakeLatencyHold(None, f'not held ({device}: {exc.strerror})')
+    return CpuWakeLatencyHold(fd, f'PM QoS wake-up latency 0 us held on {device}')
+
+
 def _start(name: str, argv: list[str], env: Mapping[str, str], log_dir: Path) -> _Process:
     log = log_dir / f'{name}.log'
     with open(log, 'wb') as fh:
@@ -644,6 +711,8 @@ def run_graph(config: GraphConfig, progress: Callable[[str], None] | None = None
     log_dir = plan.out / 'logs'
     log_dir.mkdir(exist_ok=True)
     prios, plan.scheduling = rt_priorities(config)
+    wake_latency = hold_cpu_awake(config)
+    plan.cpu_idle = wake_latency.note
     plan.discovery_range = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '') or (
         'static peers' if env.get('ROS_STATIC_PEERS') else '')
     started = time.perf_counter()
@@ -681,6 +750,7 @@ def run_graph(config: GraphConfig, progress: Callable[[str], None] | None = None
         _stop(others + ([procs['plant']] if 'plant' in procs else []), config.stop_grace)
         if 'recorder' in procs:
             _stop([procs['recorder']], config.stop_grace)
+        wake_latency.release()
     wall = time.perf_counter() - started
     codes = {n: p.popen.returncode for n, p in procs.items()}
     if error is None:

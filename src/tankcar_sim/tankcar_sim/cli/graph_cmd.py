@@ -57,6 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument('--rt-priority', type=int, default=None, metavar='N',
                    help='SCHED_FIFO priority of plant/controller/actuator (default: 20 in realtime '
                         'when allowed, else normal; 0 = never)')
+    p.add_argument('--pm-qos', action=argparse.BooleanOptionalAction, default=None,
+                   help='hold CPU wake-up latency at 0 us (/dev/cpu_dma_latency) during the run '
+                        '(default: when allowed, else a note in graph.json)')
     p.add_argument('--domain-id', type=int, default=None,
                    help='ROS_DOMAIN_ID of the nodes, 0..232 (default: inherited, else 0); '
                         'separates graphs that share a network')
@@ -103,7 +106,7 @@ def _config(args: argparse.Namespace, controller: str) -> Any:
         params_file=args.params, overrides=tuple(args.set or ()), speed=args.speed / 3.6,
         fill=args.fill, gains=args.gains, jack=args.jack, record=not args.no_record,
         storage=args.storage, timeout=args.timeout, watchdog_timeout=args.watchdog_timeout,
-        rt_priority=args.rt_priority, overwrite=args.overwrite, env=env,
+        rt_priority=args.rt_priority, pm_qos=args.pm_qos, overwrite=args.overwrite, env=env,
         discovery_range=args.discovery_range)
 
 
