@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import ast
+import os
 import signal
 import subprocess
 import sys
@@ -95,3 +96,34 @@ def test_graph_runner_reports_a_hung_teardown_as_a_warning_not_a_failure(tmp_pat
                          summary_path=tmp_path / 'graph.json')
     warnings = result.warnings()
     assert any('teardown of controller hung' in w and 'SIGALRM' in w for w in warnings), warnings
+
+
+_DROP_SCRIPT = """
+import os, threading, time
+from tankcar_ros.process import drop_realtime_scheduling
+started = threading.Event()
+def worker():
+    started.set()
+    time.sleep(2)
+t = threading.Thread(target=worker); t.start(); started.wait()
+tids = [int(x) for x in os.listdir('/proc/self/task')]
+before = [os.sched_getscheduler(x) for x in tids]
+print(len(tids), drop_realtime_scheduling(), sorted(set(before)),
+      sorted({os.sched_getscheduler(x) for x in tids}))
+t.join()
+"""
+
+
+def test_teardown_runs_every_thread_on_normal_scheduling():
+    import shutil
+    chrt = shutil.which('chrt')
+    probe = subprocess.run([chrt, '-f', '5', 'true'], capture_output=True) if chrt else None
+    if probe is None or probe.returncode != 0:
+        pytest.skip('SCHED_FIFO not permitted here (chrt -f fails)')
+    done = subprocess.run([chrt, '-f', '5', sys.executable, '-c', _DROP_SCRIPT], timeout=60,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    words = done.stdout.split(maxsplit=2)
+    n_threads, changed = int(words[0]), int(words[1])
+    assert n_threads >= 2 and changed == n_threads  # the main thread and the worker were FIFO
+    assert words[2].strip() == f'[{os.SCHED_FIFO}] [{os.SCHED_OTHER}]'

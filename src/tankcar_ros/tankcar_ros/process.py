@@ -17,7 +17,8 @@ from tankcar_ros.errors import NodeError
 from tankcar_ros.executor import LeanExecutor, StopFlag
 
 __all__ = ['DEFAULT_DISCOVERY_RANGE', 'DISCOVERY_VARIABLES', 'user_chose_discovery',
-           'apply_discovery_default', 'arm_teardown_alarm', 'cpu_seconds', 'freeze_heap',
+           'apply_discovery_default', 'arm_teardown_alarm', 'cpu_seconds',
+           'drop_realtime_scheduling', 'freeze_heap',
            'run_node', 'TEARDOWN_SIGNAL', 'TEARDOWN_TIMEOUT']
 
 #: Discovery range applied when the user set none.
@@ -76,6 +77,34 @@ TEARDOWN_TIMEOUT = 5
 
 #: The signal that ends a node whose teardown hung (exit status ``-SIGALRM``).
 TEARDOWN_SIGNAL = signal.SIGALRM
+
+
+def drop_realtime_scheduling() -> int:
+    """Put every thread of this process back on normal (``SCHED_OTHER``) scheduling.
+
+    For the teardown, once a node's loop is over: at a shared SCHED_FIFO
+    priority a middleware thread that busy-waits on another (seen: a FastDDS
+    thread spinning while its peer could not run) is never preempted by it,
+    so the teardown can live-lock; time-sliced threads cannot.
+
+    Returns:
+        The number of threads changed (0 where the OS has no such call).
+    """
+    if not hasattr(os, 'sched_setscheduler'):
+        return 0
+    changed = 0
+    try:
+        tids = os.listdir('/proc/self/task')
+    except OSError:
+        return 0
+    for tid in tids:
+        try:
+            if os.sched_getscheduler(int(tid)) != os.SCHED_OTHER:
+                os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+                changed += 1
+        except OSError:  # the thread ended meanwhile
+            pass
+    return changed
 
 
 def arm_teardown_alarm(timeout: int = TEARDOWN_TIMEOUT) -> None:
@@ -150,6 +179,7 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
                 except Exception as exc:  # noqa: BLE001 - report, keep shutting down
                     print(f'{name}: error while closing: {exc}', file=sys.stderr, flush=True)
                     code = max(code, 1)
+            drop_realtime_scheduling()
             arm_teardown_alarm()
             if node is not None:
                 node.destroy_node()
