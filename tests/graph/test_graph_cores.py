@@ -256,6 +256,25 @@ def test_trajectory_file_carries_the_wall_times_row_for_row(tmp_path):
         assert np.array_equal(z['wall_answered'], answered[:2], equal_nan=True)
 
 
+def test_loop_stats_of_a_window_are_those_of_its_states():
+    stats = LoopStats(n_steps=5, dt=1e-3)
+    publish = [0.0, 0.001, 0.002, 0.003, 0.004, 0.005]
+    answer = [0.0002, 0.0012, 0.0031, 0.0033, None, 0.0052]  # step 2 answered after 3 was due
+    for k, (p, a) in enumerate(zip(publish, answer)):
+        stats.on_publish(k, p)
+        if a is not None:
+            stats.on_answer(k, a)
+    whole = stats.summary()
+    first, second = stats.summary(0, 3), stats.summary(3, 6)
+    # lateness of the window's last state uses the next state's publish time
+    assert (first['answers_late'], second['answers_late'], whole['answers_late']) == (1, 0, 1)
+    assert (first['answers_lost'], second['answers_lost'], whole['answers_lost']) == (0, 1, 1)
+    assert first['states_published'] + second['states_published'] == whole['states_published']
+    assert first['latency_s']['max'] == pytest.approx(0.0011)
+    assert second['latency_s']['max'] == pytest.approx(0.0003)
+    assert stats.summary(4, 4)['states_published'] == 0 and stats.summary(9, 12)['latency_s']['p99'] is None
+
+
 def test_loop_stats_from_known_times():
     stats = LoopStats(n_steps=4, dt=1e-3)
     publish = [0.0, 0.001, 0.002, 0.0035, 0.0045]

@@ -69,8 +69,8 @@ def freeze_heap() -> None:
 
 #: Seconds the middleware teardown (``destroy_node``, ``rclpy`` shutdown) may
 #: take once a node has closed (statistics written, last messages
-#: acknowledged). Rarely FastDDS's teardown never returns (seen about once in
-#: 50 realtime graph runs, and in a test's helper process); the process then
+#: acknowledged). Rarely FastDDS's teardown never returns (seen 3 times in
+#: ~150 realtime graph runs, and in a test's helper process); the process then
 #: ends itself with :data:`TEARDOWN_SIGNAL`, whose default action needs no
 #: Python (the stuck call may hold the GIL), instead of hanging until SIGKILL.
 TEARDOWN_TIMEOUT = 5

@@ -65,7 +65,9 @@ progress_period : float
     Wall seconds between progress log lines (0 = none; default 1).
 diagnostics_period : float
     Wall seconds between /diagnostics loop-statistics messages (default 1;
-    0 = none); also the least interval between validity statuses.
+    0 = none; percentiles of the states since the previous message, late
+    and lost answers counted since the start); also the least interval
+    between validity statuses.
 input_timeout : float
     Realtime: wall seconds without an accepted applied force before the
     jacks are treated as passive (zero force; WARN ``tankcar/plant/inputs``,
@@ -481,17 +483,30 @@ class LoopStats:
         if 0 <= k < self.answered.size and math.isnan(self.answered[k]):
             self.answered[k] = now
 
-    def summary(self) -> dict[str, Any]:
-        """JSON-able statistics (times in s; rate in steps/s)."""
-        pub = self.published[~np.isnan(self.published)]
+    def summary(self, start: int = 0, stop: int | None = None) -> dict[str, Any]:
+        """JSON-able statistics (times in s; rate in steps/s) of states ``start .. stop - 1``.
+
+        Args:
+            start, stop: the window (default: every state). The loop's
+                periodic diagnostics take the states since the last report:
+                the whole record costs ~3 ms per 60 s of run, every report.
+        """
+        stop = self.published.size if stop is None else min(int(stop), self.published.size)
+        start = max(0, min(int(start), stop))
+        published = self.published[start:stop]
+        answered = self.answered[start:stop]
+        publish_call = self.publish_call[start:stop]
+        pub = published[~np.isnan(published)]
         n_pub = int(pub.size)
         periods = np.diff(pub)
-        mask = ~np.isnan(self.published)
-        latency = (self.answered - self.published)[mask & ~np.isnan(self.answered)]
-        lost = int(np.count_nonzero(mask & np.isnan(self.answered)))
-        nxt = np.append(self.published[1:], np.nan)
-        late = int(np.count_nonzero(mask & ~np.isnan(self.answered) & ~np.isnan(nxt)
-                                    & (self.answered > nxt)))
+        mask = ~np.isnan(published)
+        latency = (answered - published)[mask & ~np.isnan(answered)]
+        lost = int(np.count_nonzero(mask & np.isnan(answered)))
+        nxt = self.published[start + 1:stop + 1]
+        if nxt.size < published.size:  # the last state has no successor
+            nxt = np.append(nxt, np.nan)
+        late = int(np.count_nonzero(mask & ~np.isnan(answered) & ~np.isnan(nxt)
+                                    & (answered > nxt)))
         wall = float(pub[-1] - pub[0]) if n_pub > 1 else 0.0
         return {
             'states_published': n_pub,
@@ -501,7 +516,7 @@ class LoopStats:
             'period_s': percentiles(periods),
             'period_jitter_s': percentiles(np.abs(periods - self.dt)),
             'latency_s': percentiles(latency),
-            'state_publish_s': percentiles(self.publish_call[~np.isnan(self.publish_call)]),
+            'state_publish_s': percentiles(publish_call[~np.isnan(publish_call)]),
             'answers_late': late,
             'answers_lost': lost,
         }
@@ -605,6 +620,10 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                                         record=bool(p['trajectory_file']), dt=self.scenario.dt,
                                         monitor=self.validity)
             self.stats = LoopStats(n, self.scenario.dt)
+            LoopStats(2, self.scenario.dt).summary()  # first-call costs now, not in the loop
+            self.diag_from = 0    # first state of the next loop diagnostics window
+            self.diag_late = 0    # late / lost answers reported so far
+            self.diag_lost = 0
             qos = graph_qos()
             self.state_codec = JointStateCodec(layout.DOF_NAMES, ('position', 'velocity'))
             self.state_pub = self.create_publisher(JointState, STATE_TOPIC, qos)
@@ -901,13 +920,19 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 f'step {k}/{n} ({rate:.0f} steps/s)')
 
         def _publish_loop_diagnostics(self) -> None:
-            s = self.stats.summary()
+            # the states since the last report (the newest may be in flight);
+            # late / lost answers are counted since the start
+            k = self.stepper.k
+            s = self.stats.summary(self.diag_from, k)
+            self.diag_from = k
+            self.diag_late += s['answers_late']
+            self.diag_lost += s['answers_lost']
             values = {
-                'step': self.stepper.k, 'achieved_rate_hz': s['achieved_rate_hz'],
+                'step': k, 'achieved_rate_hz': s['achieved_rate_hz'],
                 'period_p99_s': s['period_s']['p99'], 'jitter_p99_s': s['period_jitter_s']['p99'],
                 'latency_p50_s': s['latency_s']['p50'], 'latency_p99_s': s['latency_s']['p99'],
-                'answers_late': s['answers_late'], 'answers_lost': s['answers_lost']}
-            late = s['answers_late'] or 0
+                'answers_late': self.diag_late, 'answers_lost': self.diag_lost}
+            late = self.diag_late
             level = 'OK' if late == 0 else 'WARN'
             publish_diagnostic(self.diag_pub, self, level,
                                f'realtime loop at step {self.stepper.k}: '

@@ -55,8 +55,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from tankcar_sim import bag as bagcore
 from tankcar_ros.process import arm_teardown_alarm
+from tankcar_sim import bag as bagcore
 from tankcar_sim.rosenv import apply_discovery_default
 
 #: Longest blocking wait of the spin loop (s); adds to the SIGKILL loss bound.
