@@ -112,6 +112,7 @@ def test_watchdog_events_and_loop_statistics(paper_run, tmp_path):
     assert 'ERROR | controller: watchdog | no state for 50 ms' in text
     assert '| real-time factor | 0.5 |' in text
     assert res['meta']['bags']['lqr']['events'][1]['level'] == 'ERROR'
+    assert '2 watchdog event(s), 0 other WARN/ERROR status(es)' in res['summary']
 
 
 def test_controller_inferred_without_metadata(paper_run, tmp_path):

@@ -368,9 +368,12 @@ def _summary(by: dict[str, dict[str, Any]], comparison: dict, out: Path) -> str:
     lines = [f'wrote {out}/ (report.md, metrics.json, figures)']
     for c, a in by.items():
         r = a['run']
-        lines.append(f'  {c:8s} {r.path}: {len(a["trajectory"])} rows, {len(r.events())} watchdog '
-                     f'event(s), {len(r.notes) + len(a["notes"])} note(s), parameters '
-                     f'{a["params_status"]}')
+        # the events table holds every non-OK status: say how many are the watchdog's
+        events = r.events()
+        watchdog = sum(1 for e in events if 'watchdog' in e.name)
+        lines.append(f'  {c:8s} {r.path}: {len(a["trajectory"])} rows, {watchdog} watchdog '
+                     f'event(s), {len(events) - watchdog} other WARN/ERROR status(es), '
+                     f'{len(r.notes) + len(a["notes"])} note(s), parameters {a["params_status"]}')
     if len(by) == 2:
         for q in ('body_lateral', 'body_roll', 'pendulum_angle', 'wheel1left_YQ'):
             row = comparison['peaks'][q]
