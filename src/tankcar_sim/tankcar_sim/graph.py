@@ -32,6 +32,7 @@ import json
 import os
 import re
 import signal
+import struct
 import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -633,21 +634,17 @@ def hold_cpu_awake(config: GraphConfig, device: Path = CPU_DMA_LATENCY) -> CpuWa
     Raises:
         GraphError: ``pm_qos=True`` and the device cannot be written.
     """
-    import struct
     if config.pm_qos is False:
         return CpuWakeLatencyHold(None, 'not held')
+    fd = None
     try:
         fd = os.open(device, os.O_WRONLY)
-    except OSError as exc:
-        if config.pm_qos:
-            raise GraphError(f'pm_qos: cannot open {device}: {exc.strerror}') from None
-        return CpuWakeLatencyHold(None, f'not held ({device}: {exc.strerror})')
-    try:
         os.write(fd, struct.pack('i', 0))
     except OSError as exc:
-        os.close(fd)
+        if fd is not None:
+            os.close(fd)
         if config.pm_qos:
-            raise GraphError(f'pm_qos: cannot write {device}: {exc.strerror}') from None
+            raise GraphError(f'pm_qos: cannot use {device}: {exc.strerror}') from None
         return CpuWakeLatencyHold(None, f'not held ({device}: {exc.strerror})')
     return CpuWakeLatencyHold(fd, f'PM QoS wake-up latency 0 us held on {device}')
 

@@ -294,6 +294,11 @@ class PlantStepper:
         """Lockstep: both inputs of step k are here."""
         return self.force_k == self.k and self.track_k == self.k
 
+    @property
+    def in_flight(self) -> bool:
+        """State k has no applied force yet."""
+        return self.force_k < self.k
+
     def advance(self) -> bool:
         """Use the inputs of step k; step to k+1 unless k = N (then the run is finished).
 
@@ -620,7 +625,6 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                                         record=bool(p['trajectory_file']), dt=self.scenario.dt,
                                         monitor=self.validity)
             self.stats = LoopStats(n, self.scenario.dt)
-            LoopStats(2, self.scenario.dt).summary()  # first-call costs now, not in the loop
             self.diag_from = 0    # first state of the next loop diagnostics window
             self.diag_late = 0    # late / lost answers reported so far
             self.diag_lost = 0
@@ -856,7 +860,7 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 return None
             if self.realtime:
                 due = self.next_due
-                in_flight = self.stepper.force_k < self.stepper.k
+                in_flight = self.stepper.in_flight
                 if in_flight and self.stepper.k >= self.stepper.n_steps:
                     due += REALTIME_LAST_ANSWER_WAIT  # no busy wait at the end
                 return min(due, housekeeping_due(self.next_progress, self.next_diag, in_flight))
@@ -867,7 +871,7 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 # the last state gets a little longer for its answer (row N of
                 # the record, and no false "lost" count at the end)
                 waiting_last = (self.stepper.k >= self.stepper.n_steps
-                                and self.stepper.force_k < self.stepper.k
+                                and self.stepper.in_flight
                                 and now < self.next_due + REALTIME_LAST_ANSWER_WAIT)
                 if self.warming_up:  # state 0 unanswered within input_timeout: go on
                     self.warming_up = False
@@ -887,7 +891,7 @@ def make_plant_node(stop: StopFlag | None = None, *, node_name: str = 'plant',
                 if waited > self.p['timeout']:
                     self.error = self._timeout_message(waited)
             if self.realtime and now < housekeeping_due(
-                    self.next_progress, self.next_diag, self.stepper.force_k < self.stepper.k):
+                    self.next_progress, self.next_diag, self.stepper.in_flight):
                 return
             if now >= self.next_progress:
                 self.next_progress = now + float(self.p['progress_period'])
