@@ -67,23 +67,60 @@ def test_silence_watch_reports_a_silence_once_and_the_return():
 
 
 _TEARDOWN_SCRIPT = """
-import signal, sys, time
-from tankcar_ros.process import arm_teardown_alarm
-arm_teardown_alarm(1)
-if sys.argv[1] == 'finishes':
-    signal.alarm(0)  # the teardown returned in time: run_node cancels the alarm
-time.sleep(3)  # a teardown call that does not return
-sys.exit(0)
+import ctypes, sys, time
+from tankcar_ros import process
+case, code = sys.argv[1], int(sys.argv[2])
+
+class Node:  # destroy_node stands for a FastDDS teardown that never returns
+    def destroy_node(self):
+        if case != 'finishes':
+            ctypes.PyDLL(None).pause()  # blocks while holding the GIL
+
+deadline = process.TeardownDeadline(code, timeout=1)
+if case == 'no-timer':
+    deadline._calls = None  # as where the C library has no POSIX timers
+with deadline:
+    print('armed', deadline.mechanism, flush=True)
+    process.middleware_teardown(Node())
+time.sleep(2.5)  # past the deadline: a disarmed one must not fire
+sys.exit(7)
 """
 
 
-@pytest.mark.parametrize('case,status', [('hangs', -signal.SIGALRM), ('finishes', 0)])
-def test_teardown_alarm_ends_a_hung_teardown_and_only_that(case, status):
-    from tankcar_ros.process import TEARDOWN_SIGNAL
-    assert TEARDOWN_SIGNAL == signal.SIGALRM
-    done = subprocess.run([sys.executable, '-c', _TEARDOWN_SCRIPT, case], timeout=60,
-                          capture_output=True, text=True)
-    assert done.returncode == status, done.stderr
+@pytest.mark.parametrize('case,code,status', [('hangs', 0, 0), ('hangs', 3, 3),
+                                              ('no-timer', 0, -signal.SIGALRM),
+                                              ('finishes', 0, 7)])
+def test_teardown_deadline_ends_a_hung_teardown_with_the_nodes_code(case, code, status, tmp_path):
+    from tankcar_ros.process import TEARDOWN_REPORT
+    from tankcar_sim.graph import _teardown_reported
+    done = subprocess.run([sys.executable, '-c', _TEARDOWN_SCRIPT, case, str(code)],
+                          timeout=60, capture_output=True, text=True)
+    assert done.returncode == status, done.stdout + done.stderr
+    mechanism = 'alarm' if case == 'no-timer' else 'timer'
+    assert done.stdout.startswith(f'armed {mechanism}'), done.stdout
+    hung = case != 'finishes'
+    # the report: faulthandler's header, then the stacks, naming the teardown call
+    assert bool(TEARDOWN_REPORT.search(done.stderr)) is hung, done.stderr
+    assert ('in middleware_teardown' in done.stderr) is hung, done.stderr
+    log = tmp_path / 'node.log'
+    log.write_text(done.stdout + done.stderr)
+    assert _teardown_reported(log) is hung  # what tankcar graph looks for in a node's log
+
+
+@pytest.mark.parametrize('bad', [-1, 256, 1.0, True, '0'])
+def test_teardown_deadline_refuses_a_bad_exit_code(bad):
+    from tankcar_ros.errors import NodeError
+    from tankcar_ros.process import TeardownDeadline
+    with pytest.raises(NodeError, match=f'exit code must be an int in 0..255, got {bad!r}'):
+        TeardownDeadline(bad)
+
+
+@pytest.mark.parametrize('bad', [0, -1.0, float('nan'), float('inf'), True, '5'])
+def test_teardown_deadline_refuses_a_bad_timeout(bad):
+    from tankcar_ros.errors import NodeError
+    from tankcar_ros.process import TeardownDeadline
+    with pytest.raises(NodeError, match=r'teardown timeout must be > 0 s, got '):
+        TeardownDeadline(0, timeout=bad)
 
 
 def test_graph_runner_reports_a_hung_teardown_as_a_warning_not_a_failure(tmp_path):
@@ -91,11 +128,16 @@ def test_graph_runner_reports_a_hung_teardown_as_a_warning_not_a_failure(tmp_pat
 
     from tankcar_sim.graph import GraphResult
     plan = SimpleNamespace(config=SimpleNamespace(mode='realtime'), gains_meta={})
-    result = GraphResult(plan=plan, exit_codes={'plant': 0, 'controller': -signal.SIGALRM},
+    result = GraphResult(plan=plan, exit_codes={'plant': 0, 'controller': 0},
                          stats={}, wall_time_s=1.0, loop_time_s=1.0, steps_per_second=1000.0,
-                         summary_path=tmp_path / 'graph.json')
+                         summary_path=tmp_path / 'graph.json', teardown_hung=['controller'])
     warnings = result.warnings()
-    assert any('teardown of controller hung' in w and 'SIGALRM' in w for w in warnings), warnings
+    assert any('teardown of controller hung' in w and "node's own exit code" in w
+               for w in warnings), warnings
+    clean = GraphResult(plan=plan, exit_codes={'plant': 0}, stats={}, wall_time_s=1.0,
+                        loop_time_s=1.0, steps_per_second=1000.0,
+                        summary_path=tmp_path / 'graph.json')
+    assert not any('teardown' in w for w in clean.warnings())
 
 
 _DROP_SCRIPT = """

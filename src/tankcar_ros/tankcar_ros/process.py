@@ -8,8 +8,14 @@ process before ``rclpy.init`` (:func:`apply_discovery_default`, called by
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import faulthandler
+import math
 import os
+import re
 import signal
+import sys
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from typing import Any
 
@@ -17,9 +23,9 @@ from tankcar_ros.errors import NodeError
 from tankcar_ros.executor import LeanExecutor, StopFlag
 
 __all__ = ['DEFAULT_DISCOVERY_RANGE', 'DISCOVERY_VARIABLES', 'user_chose_discovery',
-           'apply_discovery_default', 'arm_teardown_alarm', 'cpu_seconds',
-           'drop_realtime_scheduling', 'freeze_heap',
-           'run_node', 'TEARDOWN_SIGNAL', 'TEARDOWN_TIMEOUT']
+           'apply_discovery_default', 'cpu_seconds', 'drop_realtime_scheduling',
+           'freeze_heap', 'middleware_teardown', 'run_node', 'TeardownDeadline',
+           'TEARDOWN_REPORT', 'TEARDOWN_REPORT_GRACE', 'TEARDOWN_SIGNAL', 'TEARDOWN_TIMEOUT']
 
 #: Discovery range applied when the user set none.
 DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
@@ -69,14 +75,154 @@ def freeze_heap() -> None:
 
 #: Seconds the middleware teardown (``destroy_node``, ``rclpy`` shutdown) may
 #: take once a node has closed (statistics written, last messages
-#: acknowledged). Rarely FastDDS's teardown never returns (seen 3 times in
-#: ~150 realtime graph runs, and in a test's helper process); the process then
-#: ends itself with :data:`TEARDOWN_SIGNAL`, whose default action needs no
-#: Python (the stuck call may hold the GIL), instead of hanging until SIGKILL.
+#: acknowledged). Rarely FastDDS's teardown never returns (its main thread
+#: spins; seen 3 times in ~150 realtime graph runs, and about once in 700
+#: starts of a test's helper process); :class:`TeardownDeadline` then ends the
+#: process with the exit code it already had, instead of hanging until SIGKILL.
 TEARDOWN_TIMEOUT = 5
 
-#: The signal that ends a node whose teardown hung (exit status ``-SIGALRM``).
+#: Seconds between the stack report and the exit of a hung teardown.
+TEARDOWN_REPORT_GRACE = 0.5
+
+#: The signal that ends a hung teardown where no POSIX timer is available
+#: (exit status ``-SIGALRM``, the node's own exit code is lost there).
 TEARDOWN_SIGNAL = signal.SIGALRM
+
+#: The line :mod:`faulthandler` writes first when a teardown deadline expires
+#: (``Timeout (0:00:05)!``), followed by every thread's Python stack; the
+#: teardown's own frame is :func:`middleware_teardown`.
+TEARDOWN_REPORT = re.compile(r'^Timeout \(\d+:\d\d:\d\d(?:\.\d+)?\)!$', re.MULTILINE)
+
+_CLOCK_MONOTONIC = 1
+_SIGEV_THREAD = 2
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [('tv_sec', ctypes.c_long), ('tv_nsec', ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [('it_interval', _Timespec), ('it_value', _Timespec)]
+
+
+class _Sigevent(ctypes.Structure):
+    """Linux ``struct sigevent`` (64 bytes) with the ``SIGEV_THREAD`` members."""
+
+    _fields_ = [('sigev_value', ctypes.c_void_p), ('sigev_signo', ctypes.c_int),
+                ('sigev_notify', ctypes.c_int), ('sigev_notify_function', ctypes.c_void_p),
+                ('sigev_notify_attributes', ctypes.c_void_p), ('_pad', ctypes.c_int * 8)]
+
+
+def _libc_timer_calls() -> tuple[Any, Any, Any, Any] | None:
+    """``timer_create``, ``timer_settime``, ``timer_delete`` and ``_exit`` of the C library, or None."""
+    if not sys.platform.startswith('linux'):
+        return None
+    for name in (None, ctypes.util.find_library('rt')):  # glibc >= 2.34 has them in libc
+        try:
+            lib = ctypes.CDLL(name, use_errno=True)
+            calls = (lib.timer_create, lib.timer_settime, lib.timer_delete,
+                     ctypes.CDLL(None)._exit)
+        except (OSError, AttributeError, TypeError):
+            continue
+        return calls
+    return None
+
+
+class TeardownDeadline:
+    r"""End this process with its own exit code if the middleware teardown outlasts ``timeout``.
+
+    Once a node has closed, its outputs are complete and its exit code is
+    known; what follows (``destroy_node``, ``rclpy`` shutdown) can only fail
+    by never returning. Armed, and not disarmed within ``timeout`` s:
+
+    1. :mod:`faulthandler` writes ``Timeout (H:MM:SS)!`` and every thread's
+       Python stack to stderr (:data:`TEARDOWN_REPORT`);
+    2. :data:`TEARDOWN_REPORT_GRACE` s later a POSIX timer
+       (``timer_create`` with ``SIGEV_THREAD``) calls the C library's
+       ``_exit(code)`` on a thread of its own.
+
+    Neither needs the GIL or the main thread, so a stuck call that holds the
+    GIL cannot block them (a Python thread or signal handler could not run).
+    Exiting skips the rest of the teardown: FastDDS shared-memory files may
+    remain in /dev/shm, as after a SIGKILL. Without POSIX timers (not
+    Linux), ``SIGALRM`` with its default action ends the process instead
+    (status ``-SIGALRM``; the code is lost).
+
+    Use as a context manager around the teardown, never around work whose
+    outputs are not yet written::
+
+        with TeardownDeadline(code):
+            middleware_teardown(node, executor)
+
+    Args:
+        code: exit status to end with, 0-255 (the node's own result).
+        timeout: seconds the teardown may take, > 0.
+
+    Raises:
+        NodeError: ``code`` or ``timeout`` out of range.
+    """
+
+    def __init__(self, code: int, timeout: float = TEARDOWN_TIMEOUT) -> None:
+        if isinstance(code, bool) or not isinstance(code, int) or not 0 <= code <= 255:
+            raise NodeError(f'teardown exit code must be an int in 0..255, got {code!r}')
+        if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                or not math.isfinite(timeout) or timeout <= 0):
+            raise NodeError(f'teardown timeout must be > 0 s, got {timeout!r}')
+        self.code = code
+        self.timeout = float(timeout)
+        self.mechanism = ''  # 'timer' or 'alarm' while armed
+        self._timer = ctypes.c_void_p()
+        self._calls = _libc_timer_calls()
+
+    def arm(self) -> None:
+        """Start the deadline (a second call restarts it)."""
+        self.disarm()
+        faulthandler.dump_traceback_later(self.timeout, exit=False, file=sys.stderr)
+        if self._calls is not None:
+            timer_create, timer_settime, timer_delete, exit_call = self._calls
+            event = _Sigevent(sigev_value=self.code, sigev_notify=_SIGEV_THREAD,
+                              sigev_notify_function=ctypes.cast(exit_call, ctypes.c_void_p).value)
+            if timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) == 0:
+                at = self.timeout + TEARDOWN_REPORT_GRACE
+                spec = _Itimerspec(it_value=_Timespec(int(at), round((at % 1) * 1e9)))
+                if timer_settime(self._timer, 0, ctypes.byref(spec), None) == 0:
+                    self.mechanism = 'timer'
+                    return
+                timer_delete(self._timer)
+        signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
+        signal.alarm(max(1, math.ceil(self.timeout + TEARDOWN_REPORT_GRACE)))
+        self.mechanism = 'alarm'
+
+    def disarm(self) -> None:
+        """Cancel the deadline (the teardown returned in time); no-op when not armed."""
+        if self.mechanism == 'timer':
+            self._calls[2](self._timer)
+        elif self.mechanism == 'alarm':
+            signal.alarm(0)
+        if self.mechanism:
+            faulthandler.cancel_dump_traceback_later()
+        self.mechanism = ''
+
+    def __enter__(self) -> TeardownDeadline:
+        self.arm()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disarm()
+
+
+def middleware_teardown(node: Any = None, executor: Any = None, context: Any = None) -> None:
+    """Destroy ``node``, shut ``executor`` down, then shut rclpy (``context``) down.
+
+    A function of its own so that a teardown deadline's stack report names
+    it (:class:`TeardownDeadline`).
+    """
+    import rclpy
+    if node is not None:
+        node.destroy_node()
+    if executor is not None:
+        executor.shutdown()
+    rclpy.try_shutdown(context=context)
 
 
 def drop_realtime_scheduling() -> int:
@@ -107,18 +253,6 @@ def drop_realtime_scheduling() -> int:
     return changed
 
 
-def arm_teardown_alarm(timeout: int = TEARDOWN_TIMEOUT) -> None:
-    """End this process with :data:`TEARDOWN_SIGNAL` in ``timeout`` s unless ``signal.alarm(0)``.
-
-    For the middleware teardown after a node's work is complete: its
-    outputs are written, so ending the process loses nothing but the
-    teardown itself (FastDDS shared-memory files may remain in /dev/shm, as
-    after a SIGKILL).
-    """
-    signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
-    signal.alarm(int(timeout))
-
-
 def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = None,
              name: str = 'node') -> int:
     """``main()`` body of a tankcar node: init, spin with :class:`LeanExecutor`, shut down.
@@ -136,8 +270,6 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
     Returns:
         The exit code: 0, or 1 after an error (printed as one line on stderr).
     """
-    import sys
-
     apply_discovery_default()
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -172,22 +304,17 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
         stop.restore()
         for signum in (signal.SIGINT, signal.SIGTERM):  # do not cut the close short
             signal.signal(signum, signal.SIG_IGN)
-        try:
-            if node is not None:
-                try:
-                    code = max(code, int(node.close() or 0))
-                except Exception as exc:  # noqa: BLE001 - report, keep shutting down
-                    print(f'{name}: error while closing: {exc}', file=sys.stderr, flush=True)
-                    code = max(code, 1)
-            drop_realtime_scheduling()
-            arm_teardown_alarm()
-            if node is not None:
-                node.destroy_node()
-            if executor is not None:
-                executor.shutdown()
-        finally:
-            rclpy.try_shutdown()
-            signal.alarm(0)
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(signum, signal.SIG_DFL)
+        if node is not None:
+            try:
+                code = max(code, int(node.close() or 0))
+            except Exception as exc:  # noqa: BLE001 - report, keep shutting down
+                print(f'{name}: error while closing: {exc}', file=sys.stderr, flush=True)
+                code = max(code, 1)
+        drop_realtime_scheduling()
+        # the outputs are written and the code is known: a hung middleware
+        # teardown ends the process with that code
+        with TeardownDeadline(min(code, 255)):
+            middleware_teardown(node, executor)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_DFL)
     return code

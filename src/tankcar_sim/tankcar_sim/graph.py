@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from tankcar_ros.process import TEARDOWN_SIGNAL, TEARDOWN_TIMEOUT
+from tankcar_ros.process import TEARDOWN_REPORT, TEARDOWN_SIGNAL, TEARDOWN_TIMEOUT
 from tankcar_sim import layout
 
 __all__ = ['GraphError', 'CONTROLLERS', 'MODES', 'NODES', 'GraphConfig', 'GraphPlan',
@@ -252,6 +252,9 @@ class GraphResult:
         loop_time_s: plant loop (state 0 to the last state), s.
         steps_per_second: lockstep throughput or realtime achieved rate.
         summary_path: ``out/graph.json``.
+        teardown_hung: nodes whose middleware teardown hung after they had
+            closed and was ended by its deadline
+            (:class:`tankcar_ros.process.TeardownDeadline`).
     """
 
     plan: GraphPlan
@@ -261,6 +264,7 @@ class GraphResult:
     loop_time_s: float
     steps_per_second: float | None
     summary_path: Path
+    teardown_hung: list[str] = field(default_factory=list)
 
     @property
     def bag_path(self) -> Path | None:
@@ -283,6 +287,7 @@ class GraphResult:
             'scheduling': self.plan.scheduling,
             'cpu_idle': self.plan.cpu_idle,
             'discovery_range': self.plan.discovery_range,
+            'teardown_hung': self.teardown_hung,
             'warnings': self.warnings(),
         }
 
@@ -306,10 +311,10 @@ class GraphResult:
         if validity:
             out.append(f'model outside its validity (flange contact / Y/Q beyond the limit): '
                        f'{validity} steps')
-        hung = sorted(n for n, c in self.exit_codes.items() if c == -TEARDOWN_SIGNAL)
-        if hung:
-            out.append(f'middleware teardown of {", ".join(hung)} hung after the node had closed '
-                       f'(outputs complete); ended after {TEARDOWN_TIMEOUT} s by SIGALRM')
+        if self.teardown_hung:
+            out.append(f'middleware teardown of {", ".join(self.teardown_hung)} hung after the '
+                       f'node had closed (outputs complete); ended after {TEARDOWN_TIMEOUT} s '
+                       f'with the node\'s own exit code (stacks in its log)')
         passive = [e for e in self.stats.get('plant', {}).get('input_events', [])
                    if e.get('event') == 'jacks_passive']
         if passive:
@@ -750,16 +755,26 @@ def run_graph(config: GraphConfig, progress: Callable[[str], None] | None = None
         wake_latency.release()
     wall = time.perf_counter() - started
     codes = {n: p.popen.returncode for n, p in procs.items()}
+    # a hung teardown ended by its deadline: the node's own exit code, stacks in
+    # its log; -SIGALRM where no POSIX timer exists (tankcar_ros.process)
+    hung = sorted(n for n, p in procs.items()
+                  if codes[n] == -TEARDOWN_SIGNAL or _teardown_reported(p.log))
     if error is None:
-        # -SIGALRM: the node had closed (outputs written), then its middleware
-        # teardown hung and ended it (tankcar_ros.process.arm_teardown_alarm)
         bad = [n for n, c in codes.items() if c not in (0, -TEARDOWN_SIGNAL)]
         if bad:
             error = _failure(procs[bad[0]], codes[bad[0]], 'did not stop cleanly')
-    result = _result(plan, codes, wall, single_process=False)
+    result = _result(plan, codes, wall, single_process=False, teardown_hung=hung)
     if error is not None:
         raise error
     return result
+
+
+def _teardown_reported(log: Path) -> bool:
+    """True when ``log`` holds a teardown deadline's report (:data:`TEARDOWN_REPORT`)."""
+    try:
+        return TEARDOWN_REPORT.search(log.read_text(errors='replace')) is not None
+    except OSError:
+        return False
 
 
 def _last_progress(log: Path) -> str:
@@ -786,14 +801,15 @@ def _read_stats(plan: GraphPlan) -> dict[str, dict[str, Any]]:
 
 
 def _result(plan: GraphPlan, codes: dict[str, int], wall: float, *,
-            single_process: bool, stats: dict[str, dict[str, Any]] | None = None) -> GraphResult:
+            single_process: bool, stats: dict[str, dict[str, Any]] | None = None,
+            teardown_hung: Sequence[str] = ()) -> GraphResult:
     stats = dict(_read_stats(plan) if stats is None else stats)
     loop = stats.get('plant', {}).get('loop', {})
     loop_time = float(loop.get('wall_time_s') or 0.0)
     rate = loop.get('achieved_rate_hz')
     stats['_single_process'] = single_process  # type: ignore[assignment]
     path = plan.out / 'graph.json'
-    result = GraphResult(plan, codes, stats, wall, loop_time, rate, path)
+    result = GraphResult(plan, codes, stats, wall, loop_time, rate, path, list(teardown_hung))
     path.write_text(json.dumps(result.summary(), indent=2, sort_keys=True, default=str) + '\n')
     return result
 

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from tankcar_ros.process import TeardownDeadline, middleware_teardown
 from tankcar_sim.layout import DOF_NAMES
 
 
@@ -93,9 +94,10 @@ def main() -> int:
         print('holding', flush=True)
         while not stop:
             time.sleep(0.02)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0 if acked else 1
+    code = 0 if acked else 1
+    with TeardownDeadline(code):  # as the nodes do: a hung teardown keeps the code
+        middleware_teardown(node)
+    return code
 
 
 if __name__ == '__main__':

@@ -16,6 +16,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from tankcar_ros.process import TeardownDeadline, middleware_teardown
+
 
 def main() -> int:
     parser = argparse.ArgumentParser()
@@ -48,9 +50,10 @@ def main() -> int:
             for item in received:
                 f.write(json.dumps(item) + '\n')
         print(f'received {len(received)}', flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0 if len(received) >= args.count else 1
+        code = 0 if len(received) >= args.count else 1
+        with TeardownDeadline(code):  # as the nodes do: a hung teardown keeps the code
+            middleware_teardown(node, executor)
+    return code
 
 
 if __name__ == '__main__':

@@ -55,7 +55,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from tankcar_ros.process import arm_teardown_alarm
+from tankcar_ros.process import TeardownDeadline, middleware_teardown
 from tankcar_sim import bag as bagcore
 from tankcar_sim.rosenv import apply_discovery_default
 
@@ -286,11 +286,8 @@ def main(args: Sequence[str] | None = None) -> int:
             signal.signal(s, signal.SIG_IGN)
         if node is not None and hasattr(node, 'writer') and node.writer.is_open:
             node.close()
-        arm_teardown_alarm()  # the bag is closed: a hung middleware teardown must not hold us
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        signal.alarm(0)
+        with TeardownDeadline(code):  # the bag is closed: a hung teardown must not hold us
+            middleware_teardown(node)
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
