@@ -180,6 +180,9 @@ class TeardownDeadline:
         faulthandler.dump_traceback_later(self.timeout, exit=False, file=sys.stderr)
         if self._calls is not None:
             timer_create, timer_settime, timer_delete, exit_call = self._calls
+            # SIGEV_THREAD calls fn(union sigval) on a new thread; the union is
+            # passed in the first integer argument register (x86-64, aarch64),
+            # where _exit(int) reads its status: sival_int = code
             event = _Sigevent(sigev_value=self.code, sigev_notify=_SIGEV_THREAD,
                               sigev_notify_function=ctypes.cast(exit_call, ctypes.c_void_p).value)
             if timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) == 0:
