@@ -51,6 +51,25 @@ _ALL_MANAGERS: list[rosutil.ProcessManager] = []
 _SESSION_LEFTOVERS: dict[str, list[str]] = {}
 
 
+#: A test still running after this many seconds is hung. FastDDS's
+#: participant deletion can live-lock holding the GIL (docs/safety.md), so
+#: no Python-level timeout could act: the session ends with exit status 1
+#: and every thread's stack on stderr instead of at CI's time limit.
+TEST_HANG_TIMEOUT = float(os.environ.get('TANKCAR_TEST_HANG_TIMEOUT', '900'))
+_REAL_STDERR: list[int] = []
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    _REAL_STDERR.append(os.dup(2))  # before output capture: the report must reach the CI log
+
+
+@pytest.fixture(autouse=True)
+def _hang_guard() -> Iterator[None]:
+    from tankcar_ros.process import TeardownDeadline
+    with TeardownDeadline(1, timeout=TEST_HANG_TIMEOUT, file=_REAL_STDERR[0]):
+        yield
+
+
 def pytest_report_header(config: pytest.Config) -> list[str]:
     range_note = (f'user-set ROS_AUTOMATIC_DISCOVERY_RANGE={_USER_DISCOVERY}' if _USER_DISCOVERY
                   else 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST')

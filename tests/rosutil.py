@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import ctypes
 import fcntl
 import os
@@ -25,7 +26,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -470,6 +471,40 @@ class ShmGuard:
 # ---------------------------------------------------------------------------
 # ros2 run
 # ---------------------------------------------------------------------------
+
+#: Seconds a test's own probe node keeps spinning before its teardown.
+PROBE_SETTLE = 0.5
+
+
+@contextlib.contextmanager
+def probe_node(name: str, settle: float = PROBE_SETTLE) -> Iterator[tuple]:
+    """An rclpy node of the test process on its own context: ``(node, executor)``.
+
+    At exit the probe spins ``settle`` s before it is destroyed, so that the
+    discovery news of peers that just exited is taken in while nothing is
+    being deleted. FastDDS can live-lock when its participant is deleted
+    while such a discovery callback is in flight (docs/safety.md); in the
+    pytest process that would stop the session (the hang guard of
+    tests/conftest.py ends it).
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        end = time.monotonic() + settle
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+
 
 def ros2_run_command(pkg: str, exe: str, prefix_path: Iterable[str | os.PathLike[str]]) -> list[str]:
     """Return the command ``ros2 run pkg exe`` would start, with ``AMENT_PREFIX_PATH`` = prefix_path.

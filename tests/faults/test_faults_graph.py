@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosutil import probe_node
 
 from tankcar_sim import bag as bagcore
 from tankcar_sim import bagread, rosenv
@@ -225,12 +226,7 @@ def test_enable_topic_e_stop_ramps_to_zero_and_re_enables(ros_processes, ros_env
     plan, procs = _graph(tmp_path, ros_env, ros_processes, controller='lqr', duration=6.0,
                          plant_trajectory=True)
     plant = procs['plant']
-    import rclpy
-    from rclpy.context import Context
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('estop_probe', context=context)
-    try:
+    with probe_node('estop_probe') as (node, _executor):
         pub = node.create_publisher(Bool, '/tankcar/enable', 10)
         deadline = time.monotonic() + 20
         while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
@@ -243,9 +239,6 @@ def test_enable_topic_e_stop_ramps_to_zero_and_re_enables(ros_processes, ros_env
         pub.publish(Bool(data=True))
         procs['actuator'].wait_for_line('enabled on /tankcar/enable', timeout=10)
         assert plant.wait(timeout=60) == 0, plant.describe()
-    finally:
-        node.destroy_node()
-        context.try_shutdown()
     _stop(procs, 'track', 'actuator', 'controller')
     _stop(procs, 'recorder')
     actuator = json.loads(plan.stats_path('actuator').read_text())

@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 import yaml
+from rosutil import SCRIPTS, probe_node
 
 from tankcar_lqr.gains import Gains, save_gains
 
@@ -52,8 +53,6 @@ def _gains_file(tmp_path, name, *, names=layout.STATE_NAMES, dt=1e-3, speed=40 /
 
 
 def test_bad_files_stop_each_node_before_it_publishes(ros_processes, ros_env, tmp_path):
-    import rclpy
-    from rclpy.context import Context
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
@@ -91,17 +90,12 @@ def test_bad_files_stop_each_node_before_it_publishes(ros_processes, ros_env, tm
         'actuator_negative_limit': (('tankcar_sim', 'actuator'), {'jack_params_file': str(jack)},
                                     'force_limit must be > 0 N, got -60000.0'),
     }
-    context = Context()
-    rclpy.init(context=context)
-    probe = rclpy.create_node('startup_probe', context=context)
     received: dict[str, int] = {t: 0 for t in TOPICS}
-    for topic, msgtype in TOPICS.items():
-        probe.create_subscription(classes[msgtype], topic,
-                                  lambda _m, t=topic: received.__setitem__(t, received[t] + 1), 10)
-    from rclpy.executors import SingleThreadedExecutor
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(probe)
-    try:
+    with probe_node('startup_probe') as (probe, executor):
+        for topic, msgtype in TOPICS.items():
+            probe.create_subscription(
+                classes[msgtype], topic,
+                lambda _m, t=topic: received.__setitem__(t, received[t] + 1), 10)
         procs = {}
         for label, ((pkg, exe), params, _) in cases.items():
             node = {'plant': 'plant', 'controller': 'controller', 'track': 'track',
@@ -120,16 +114,11 @@ def test_bad_files_stop_each_node_before_it_publishes(ros_processes, ros_env, tm
             executor.spin_once(timeout_sec=0.05)
         silent = dict(received)
         # control: the probe does hear a publisher that starts in the same domain
-        from rosutil import SCRIPTS
         control = ros_processes.python(SCRIPTS / 'publish.py', '--state', '3', name='control')
         end = time.monotonic() + 30
         while received['/tankcar/state'] < 3 and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
         control.wait(timeout=30)
-    finally:
-        executor.shutdown()
-        probe.destroy_node()
-        context.try_shutdown()
     for label, (_, _, message) in cases.items():
         proc = procs[label]
         assert proc.wait(timeout=5) == 1, proc.describe()

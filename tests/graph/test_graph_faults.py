@@ -2,15 +2,14 @@
 a node that cannot start (runner error)."""
 from __future__ import annotations
 
-import contextlib
 import json
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from rosutil import probe_node
 
 from tankcar_lqr.gains import Gains, control_law, save_gains
 
@@ -20,25 +19,6 @@ from tankcar_sim.graph import (GraphConfig, GraphError, _last_progress, dds_envi
 from tankcar_sim.nodes.common import (JACK_COMMAND_TOPIC, STATE_TOPIC, JointStateCodec, graph_qos)
 
 pytestmark = pytest.mark.ros
-
-
-@contextlib.contextmanager
-def _probe_node(name: str) -> Iterator[tuple]:
-    """An rclpy node of this test process on its own context (no signal handlers)."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node(name, context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        yield node, executor
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        context.try_shutdown()
 
 
 def _start_plan(plan, names, ros_processes, env, **names_as):
@@ -71,7 +51,7 @@ def test_controller_refuses_states_with_wrong_joint_names(ros_processes, ros_env
     xs = {k: rng.standard_normal(n) * 1e-3 for k in range(10, 13)}
     received: list[bytes] = []
     from sensor_msgs.msg import JointState
-    with _probe_node('refusal_probe') as (node, executor):
+    with probe_node('refusal_probe') as (node, executor):
         pub = node.create_publisher(JointState, STATE_TOPIC, graph_qos())
         node.create_subscription(JointState, JACK_COMMAND_TOPIC, received.append, graph_qos(),
                                  raw=True)

@@ -177,3 +177,15 @@ def test_sigkilled_publisher_segments_are_removed(ros_processes):
     assert {str(rosutil.SHM_DIR / n) for n in removed}.isdisjoint(kept)
     assert kept and all(Path(p).exists() for p in kept)  # a live process's segments stay
     assert survivor.alive()
+
+
+def test_hang_guard_ends_a_session_stuck_holding_the_gil(tmp_path):
+    """A test stuck in C with the GIL held (no Python timeout can act) ends its
+    session with status 1 and every thread's stack, not at CI's time limit."""
+    env = dict(os.environ, TANKCAR_TEST_HANG_TIMEOUT='2')
+    done = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider',
+                           str(SCRIPTS / 'hang_case.py')], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert 'Timeout (0:00:02)!' in done.stderr, done.stderr
+    assert 'in test_stuck_in_c_holding_the_gil' in done.stderr, done.stderr

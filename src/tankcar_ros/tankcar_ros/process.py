@@ -157,12 +157,15 @@ class TeardownDeadline:
     Args:
         code: exit status to end with, 0-255 (the node's own result).
         timeout: seconds the teardown may take, > 0.
+        file: where the stack report goes, a file object or descriptor
+            (default ``sys.stderr``).
 
     Raises:
         NodeError: ``code`` or ``timeout`` out of range.
     """
 
-    def __init__(self, code: int, timeout: float = TEARDOWN_TIMEOUT) -> None:
+    def __init__(self, code: int, timeout: float = TEARDOWN_TIMEOUT, *,
+                 file: Any = None) -> None:
         if isinstance(code, bool) or not isinstance(code, int) or not 0 <= code <= 255:
             raise NodeError(f'teardown exit code must be an int in 0..255, got {code!r}')
         if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
@@ -170,6 +173,7 @@ class TeardownDeadline:
             raise NodeError(f'teardown timeout must be > 0 s, got {timeout!r}')
         self.code = code
         self.timeout = float(timeout)
+        self.file = file
         self.mechanism = ''  # 'timer' or 'alarm' while armed
         self._timer = ctypes.c_void_p()
         self._calls = _libc_timer_calls()
@@ -177,7 +181,8 @@ class TeardownDeadline:
     def arm(self) -> None:
         """Start the deadline (a second call restarts it)."""
         self.disarm()
-        faulthandler.dump_traceback_later(self.timeout, exit=False, file=sys.stderr)
+        faulthandler.dump_traceback_later(self.timeout, exit=False,
+                                          file=sys.stderr if self.file is None else self.file)
         if self._calls is not None:
             timer_create, timer_settime, timer_delete, exit_call = self._calls
             # SIGEV_THREAD calls fn(union sigval) on a new thread; the union is
