@@ -10,6 +10,8 @@
 * :class:`ShmGuard` removes the FastDDS shared-memory files (``/dev/shm``) a
   test's processes leave behind (a SIGKILLed participant cannot clean up),
   and only those: entries created during the test that no live process holds.
+* :func:`probe_node` is an rclpy node of the test process itself, torn
+  down only after peers' discovery news has been taken in.
 * :func:`ros2_run_command` finds an executable like ``ros2 run`` does.
 """
 from __future__ import annotations
@@ -469,7 +471,7 @@ class ShmGuard:
 
 
 # ---------------------------------------------------------------------------
-# ros2 run
+# In-process probe nodes
 # ---------------------------------------------------------------------------
 
 #: Seconds a test's own probe node keeps spinning before its teardown.
@@ -505,6 +507,10 @@ def probe_node(name: str, settle: float = PROBE_SETTLE) -> Iterator[tuple]:
         node.destroy_node()
         context.try_shutdown()
 
+
+# ---------------------------------------------------------------------------
+# ros2 run
+# ---------------------------------------------------------------------------
 
 def ros2_run_command(pkg: str, exe: str, prefix_path: Iterable[str | os.PathLike[str]]) -> list[str]:
     """Return the command ``ros2 run pkg exe`` would start, with ``AMENT_PREFIX_PATH`` = prefix_path.

@@ -114,7 +114,7 @@ class _Sigevent(ctypes.Structure):
 
 
 def _libc_timer_calls() -> tuple[Any, Any, Any, Any] | None:
-    """``timer_create``, ``timer_settime``, ``timer_delete`` and ``_exit`` of the C library, or None."""
+    """``timer_create``, ``timer_settime``, ``timer_delete``, ``_exit`` of the C library, or None."""
     if not sys.platform.startswith('linux'):
         return None
     for name in (None, ctypes.util.find_library('rt')):  # glibc >= 2.34 has them in libc
@@ -129,7 +129,7 @@ def _libc_timer_calls() -> tuple[Any, Any, Any, Any] | None:
 
 
 class TeardownDeadline:
-    r"""End this process with its own exit code if the middleware teardown outlasts ``timeout``.
+    """End this process with its own exit code if the middleware teardown outlasts ``timeout``.
 
     Once a node has closed, its outputs are complete and its exit code is
     known; what follows (``destroy_node``, ``rclpy`` shutdown) can only fail
@@ -223,14 +223,17 @@ def middleware_teardown(node: Any = None, executor: Any = None, context: Any = N
     """Destroy ``node``, shut ``executor`` down, then shut rclpy (``context``) down.
 
     A function of its own so that a teardown deadline's stack report names
-    it (:class:`TeardownDeadline`).
+    it (:class:`TeardownDeadline`). rclpy is shut down even when a destroy
+    call raises (the error then propagates).
     """
     import rclpy
-    if node is not None:
-        node.destroy_node()
-    if executor is not None:
-        executor.shutdown()
-    rclpy.try_shutdown(context=context)
+    try:
+        if node is not None:
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def drop_realtime_scheduling() -> int:
