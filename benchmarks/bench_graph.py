@@ -26,9 +26,10 @@ Figures (all measured in the same run, paper scenario, LQR car, 1 ms steps):
   the median p99 latency, ``realtime_latency_p99_runs_s`` all runs' p99:
   achieved rate, period p50/p99, period jitter p99, state -> applied-force
   latency p50/p99/max (target p99 < 1 ms; from the return of the state's
-  ``publish()``, whose own p50/p99 are ``realtime_state_publish_*``), answers late (after the next
-  step was due), states never answered, and commands lost between
-  controller and actuator (published - received, summed over the runs);
+  ``publish()``, whose own p50/p99 are ``realtime_state_publish_*``),
+  answers late (after the next step was due), states never answered, and
+  commands lost between controller and actuator (published - received,
+  summed over the runs);
 * every run's bag is checked: ``*_bag_complete`` = recorded == published for
   every topic.
 

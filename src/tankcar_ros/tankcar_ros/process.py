@@ -11,13 +11,14 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import faulthandler
+import functools
 import math
 import os
 import re
 import signal
 import sys
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from tankcar_ros.errors import NodeError
 from tankcar_ros.executor import LeanExecutor, StopFlag
@@ -113,19 +114,29 @@ class _Sigevent(ctypes.Structure):
                 ('sigev_notify_attributes', ctypes.c_void_p), ('_pad', ctypes.c_int * 8)]
 
 
-def _libc_timer_calls() -> tuple[Any, Any, Any, Any] | None:
-    """``timer_create``, ``timer_settime``, ``timer_delete``, ``_exit`` of the C library, or None."""
+class _TimerCalls(NamedTuple):
+    create: Any   # timer_create
+    settime: Any  # timer_settime
+    delete: Any   # timer_delete
+    exit: Any     # _exit
+
+
+@functools.cache
+def _libc_timer_calls() -> _TimerCalls | None:
+    """The C library's POSIX timer calls and ``_exit``, or None (looked up once per process)."""
     if not sys.platform.startswith('linux'):
         return None
-    for name in (None, ctypes.util.find_library('rt')):  # glibc >= 2.34 has them in libc
+    libc = lib = ctypes.CDLL(None, use_errno=True)
+    if not hasattr(libc, 'timer_create'):  # glibc < 2.34 has the timer calls in librt
+        name = ctypes.util.find_library('rt')
         try:
-            lib = ctypes.CDLL(name, use_errno=True)
-            calls = (lib.timer_create, lib.timer_settime, lib.timer_delete,
-                     ctypes.CDLL(None)._exit)
-        except (OSError, AttributeError, TypeError):
-            continue
-        return calls
-    return None
+            lib = ctypes.CDLL(name, use_errno=True) if name else None
+        except OSError:
+            lib = None
+    try:
+        return _TimerCalls(lib.timer_create, lib.timer_settime, lib.timer_delete, libc._exit)
+    except AttributeError:  # no librt either (or no _exit)
+        return None
 
 
 class TeardownDeadline:
@@ -184,19 +195,19 @@ class TeardownDeadline:
         faulthandler.dump_traceback_later(self.timeout, exit=False,
                                           file=sys.stderr if self.file is None else self.file)
         if self._calls is not None:
-            timer_create, timer_settime, timer_delete, exit_call = self._calls
+            calls = self._calls
             # SIGEV_THREAD calls fn(union sigval) on a new thread; the union is
             # passed in the first integer argument register (x86-64, aarch64),
             # where _exit(int) reads its status: sival_int = code
             event = _Sigevent(sigev_value=self.code, sigev_notify=_SIGEV_THREAD,
-                              sigev_notify_function=ctypes.cast(exit_call, ctypes.c_void_p).value)
-            if timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) == 0:
+                              sigev_notify_function=ctypes.cast(calls.exit, ctypes.c_void_p).value)
+            if calls.create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(self._timer)) == 0:
                 at = self.timeout + TEARDOWN_REPORT_GRACE
                 spec = _Itimerspec(it_value=_Timespec(int(at), round((at % 1) * 1e9)))
-                if timer_settime(self._timer, 0, ctypes.byref(spec), None) == 0:
+                if calls.settime(self._timer, 0, ctypes.byref(spec), None) == 0:
                     self.mechanism = 'timer'
                     return
-                timer_delete(self._timer)
+                calls.delete(self._timer)
         signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
         signal.alarm(max(1, math.ceil(self.timeout + TEARDOWN_REPORT_GRACE)))
         self.mechanism = 'alarm'
@@ -204,7 +215,7 @@ class TeardownDeadline:
     def disarm(self) -> None:
         """Cancel the deadline (the teardown returned in time); no-op when not armed."""
         if self.mechanism == 'timer':
-            self._calls[2](self._timer)
+            self._calls.delete(self._timer)
         elif self.mechanism == 'alarm':
             signal.alarm(0)
         if self.mechanism:
