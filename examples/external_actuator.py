@@ -119,6 +119,7 @@ class ExternalActuator(Node):
         self.latched = False
         self.engaged = False
         self.pending: deque[tuple[int, float]] = deque()  # (step, arrival): unanswered states
+        self.engaged_states: deque[tuple[int, float]] = deque()  # answered by the watchdog
         self.newest_state = -1
         self.last_answered = -1
         self.held: tuple[int, list[float]] | None = None  # command refused while disabled
@@ -155,10 +156,16 @@ class ExternalActuator(Node):
         self.newest_state = k
         if k <= self.last_answered:
             return  # its command came first and answered it already
+        now = time.monotonic()
+        if self.engaged:
+            # kept for one timeout: a command for one of these is from a live controller
+            self.engaged_states.append((k, now))
+            while self.engaged_states[0][1] < now - self.timeout:
+                self.engaged_states.popleft()
         if self.engaged or not self.enabled:
             self.answer_zero(k)
         else:
-            self.pending.append((k, time.monotonic()))
+            self.pending.append((k, now))
 
     def on_command(self, data: bytes) -> None:
         try:
@@ -184,7 +191,12 @@ class ExternalActuator(Node):
     def apply_command(self, k: int, command: list[float]) -> None:
         self.counts['commands'] += 1
         if self.engaged:
+            now = time.monotonic()
+            if k < self.last_answered and not any(
+                    s == k and now - t <= self.timeout for s, t in self.engaged_states):
+                return  # a backlog (its state came longer than the timeout ago): not live yet
             self.engaged = False
+            self.engaged_states.clear()
             self.events.append({'event': 'released', 'step': k})
             self.status(0, 'commands resumed: control active')
         if k <= self.last_answered:

@@ -131,12 +131,38 @@ def test_a_backlog_of_old_commands_does_not_release_the_watchdog():
     for k in range(1, 300):  # engaged: answered at once
         assert len(core.on_state(k, now=0.06 + k * 1e-3)) == 1
     stale = core.counts['stale_commands']
-    for k in range(100, 290):  # DDS hands the new controller states it still held
+    # DDS hands the new controller states it still held: all arrived (0.16..0.349 s)
+    # more than the timeout before their commands (0.4 s)
+    for k in range(100, 290):
         assert core.on_command(k, np.full(4, 5e3), now=0.4) == []
     assert core.engaged and core.events[-1]['event'] == 'engaged'
     assert core.counts['stale_commands'] == stale + 190
     assert core.on_command(299, np.full(4, 5e3), now=0.41) == []  # caught up: released
     assert not core.engaged and core.events[-1] == {'event': 'released', 'step': 299, 'wall': 0.41}
+
+
+def test_a_live_command_overtaken_by_zero_answers_releases_the_watchdog():
+    """Engaged, the plant's next states are answered at once; a live controller's command lags them."""
+    core = ActuatorCore(_jack(), timeout=0.05)
+    core.on_state(0, now=0.0)
+    core.poll(now=0.06)
+    for k in range(1, 20):
+        assert len(core.on_state(k, now=0.06 + k * 1e-3)) == 1
+    # the command for state 16 (arrived 0.076 s) comes at 0.08 s, after states 17..19
+    # were answered with zero: within the timeout of its state, so live
+    assert core.on_command(16, np.full(4, 5e3), now=0.08) == []
+    assert not core.engaged and core.events[-1] == {'event': 'released', 'step': 16, 'wall': 0.08}
+    assert core.on_state(20, now=0.081) == []  # control again: waits for its command
+    (k, force), = core.on_command(20, np.full(4, 5e3), now=0.0811)
+    assert k == 20 and np.all(force > 0)
+    # at the timeout's edge: a command 0.05 s after its state still releases, later not
+    core = ActuatorCore(_jack(), timeout=0.05)
+    core.on_state(0, now=0.0)
+    core.poll(now=0.06)
+    for k, t in ((1, 0.1), (2, 0.101), (3, 0.102)):
+        core.on_state(k, now=t)
+    assert core.on_command(1, np.ones(4), now=0.1505) == [] and core.engaged  # 50.5 ms: stale
+    assert core.on_command(2, np.ones(4), now=0.1509) == [] and not core.engaged  # 49.9 ms: live
 
 
 def test_command_that_overtook_its_state_during_the_e_stop_is_applied_on_enable():

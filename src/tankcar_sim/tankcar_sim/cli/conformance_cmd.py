@@ -43,6 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help='seconds for the driver to join (default 60)')
     p.add_argument('--lockstep-steps', type=int, default=300, help='steps of the lockstep answers phase')
     p.add_argument('--realtime-steps', type=int, default=2000, help='steps of the realtime answers phase')
+    p.add_argument('--max-superseded', type=float, default=0.05, metavar='SHARE',
+                   help='share of realtime states a driver that fell behind may leave superseded '
+                        '(default 0.05; a rig on isolated cores: 0)')
     p.add_argument('--rt-priority', type=int, default=None, metavar='N',
                    help='SCHED_FIFO priority of driver and check in realtime (default 20 when allowed)')
     p.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: inherited)')
@@ -67,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         jack=args.jack, watchdog_timeout=args.watchdog_timeout, tolerance=args.tolerance,
         node_name=args.node_name, startup_timeout=args.startup_timeout,
         lockstep_steps=args.lockstep_steps, realtime_steps=args.realtime_steps, env=env,
-        rt_priority=args.rt_priority)
+        rt_priority=args.rt_priority, max_superseded=args.max_superseded)
     checks = run_conformance(config, progress=lambda text: print(text, file=sys.stderr, flush=True))
     print(f'driver: {shlex.join(driver)}')
     print(format_table(checks))

@@ -57,6 +57,13 @@ class ActuatorCore:
     to its state while no newer command came. The watchdog counts from the
     oldest unanswered state (its arrival), not from the newest.
 
+    Release: while engaged, a valid command releases the watchdog if it is
+    for the newest answered state or a newer one, or for a state that
+    arrived at most ``timeout`` before the command (the controller answered
+    within the watchdog's own bound: live, only overtaken by the zero
+    answers the engaged watchdog gives at once). A command for an older
+    state (a restarted controller's backlog) is stale and releases nothing.
+
     Args:
         jack: the jack model (stepped once per answer).
         timeout: watchdog timeout, wall s (> 0).
@@ -88,6 +95,9 @@ class ActuatorCore:
         self.last_answered = -1
         self.newest_state = -1
         self.pending: deque[tuple[int, float]] = deque()   # (step, time it arrived)
+        # (step, arrival) of states answered by the engaged watchdog within the
+        # last timeout: a command for one of them comes from a live controller
+        self._engaged_states: deque[tuple[int, float]] = deque()
         # newest command refused while disabled for a step not answered yet
         # (it can overtake its state; see set_enabled)
         self._held: tuple[int, np.ndarray] | None = None
@@ -159,6 +169,8 @@ class ActuatorCore:
         if k <= self.last_answered or any(p == k for p, _ in self.pending):
             return []
         if self.engaged or not self.enabled:
+            if self.engaged:
+                self._note_engaged_state(k, now)
             return self._answer_zero_through(k, 'disabled_answers' if not self.enabled
                                              else 'watchdog_answers', now)
         self.pending.append((k, now))
@@ -169,14 +181,19 @@ class ActuatorCore:
         self.counts['commands'] += 1
         out: list[tuple[int, np.ndarray]] = []
         if self.engaged:
-            if k < self.last_answered:
-                # older than the state the watchdog just answered: a restarted
-                # controller working through states DDS still held for it, not
-                # yet a live one; releasing now would only re-engage after the
-                # timeout, again and again while the backlog lasts
+            if k < self.last_answered and not self._live(k, now):
+                # a state the watchdog answered longer than the timeout ago: a
+                # restarted controller working through states DDS still held for
+                # it, not yet a live one; releasing now would only re-engage
+                # after the timeout, again and again while the backlog lasts
                 self.counts['stale_commands'] += 1
                 return out
+            # live: its state is newer or came within the timeout (the watchdog
+            # would have waited for this command); engaged, the plant's next
+            # states are answered at once, so a live controller's command
+            # usually finds its own state answered with zero already
             self.engaged = False
+            self._engaged_states.clear()
             self.events.append({'event': 'released', 'step': k, 'wall': now})
         if k <= self.last_answered:
             self.counts['stale_commands'] += 1
@@ -261,6 +278,15 @@ class ActuatorCore:
         """Plant-silence events since the last call (for the node to log and report)."""
         new, self._new_input_events = self._new_input_events, []
         return new
+
+    def _note_engaged_state(self, k: int, now: float) -> None:
+        self._engaged_states.append((k, now))
+        while self._engaged_states and self._engaged_states[0][1] < now - self.timeout:
+            self._engaged_states.popleft()
+
+    def _live(self, k: int, now: float) -> bool:
+        # the state of command k arrived, engaged, at most the timeout before now
+        return any(s == k and now - t <= self.timeout for s, t in self._engaged_states)
 
     def _input_event(self, event: dict[str, Any]) -> None:
         self.input_events.append(event)

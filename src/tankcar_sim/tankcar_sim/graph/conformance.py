@@ -11,7 +11,10 @@ from this process (states on ``/tankcar/state``, commands on
 ``answers``
     every state is answered exactly once, stamp = the state's stamp
     (lockstep: each answer before the next state; realtime: 1/dt paced,
-    every state answered, answers after the next state counted late).
+    answers in step order, the last state answered, every other one
+    answered or superseded -- left unanswered because a newer command came
+    first, as the contract allows a driver that fell behind -- at most
+    ``max_superseded`` of them; answers after the next state counted late).
 ``fields``
     jack names in order, ``effort`` of 4 finite values, ``position``,
     ``velocity`` and ``frame_id`` empty, no answer to a step never sent.
@@ -94,6 +97,9 @@ class ConformanceConfig:
         env: base environment (``None`` = ``os.environ``; discovery localhost by default).
         rt_priority: SCHED_FIFO priority of the driver and this process in
             realtime (``None`` = 20 when allowed, 0 = never).
+        max_superseded: share of the realtime ``answers`` states the driver may
+            leave unanswered by the supersede rule (a newer command came before
+            it answered them: it fell behind). A rig on isolated cores sets 0.
     """
 
     driver: Sequence[str]
@@ -109,6 +115,7 @@ class ConformanceConfig:
     realtime_steps: int = 2000
     env: Mapping[str, str] | None = None
     rt_priority: int | None = None
+    max_superseded: float = 0.05
 
     def __post_init__(self) -> None:
         if not list(self.driver):
@@ -119,6 +126,9 @@ class ConformanceConfig:
         if not (self.tolerance >= 0 and self.watchdog_timeout >= 0 and self.dt > 0):
             raise ConformanceError(f'tolerance, watchdog_timeout must be >= 0 and dt > 0, got '
                                    f'{self.tolerance!r}, {self.watchdog_timeout!r}, {self.dt!r}')
+        if not 0 <= self.max_superseded <= 1:
+            raise ConformanceError(f'max_superseded must be a share in 0..1, got '
+                                   f'{self.max_superseded!r}')
         object.__setattr__(self, 'out', Path(self.out))
 
 
@@ -441,6 +451,17 @@ class _Harness:
             return k, None, None
         return k, got[0][0] - self.sent[k], got[0][1]
 
+    def _release_command(self) -> np.ndarray:
+        """Return a command no zero answer can pass for: 0.1 F_max away from zero per jack.
+
+        A fixed small command would not do: from the 2 F_max commands of the
+        answers phase the jacks hold +-F_max, and both that command and zero
+        then give the same rate-limited step down.
+        """
+        fmax = self.jack_params.force_limit
+        held = self.reference.force
+        return np.clip(held + 0.1 * fmax * np.where(held < 0, -1.0, 1.0), -fmax, fmax)
+
     def _command(self, k: int) -> np.ndarray:
         """Commands of the answers phase: beyond the force and the rate limit on two jacks."""
         fmax = self.jack_params.force_limit
@@ -473,19 +494,29 @@ class _Harness:
             self.expected[k] = [self._command(k), np.zeros(layout.N_JACKS)]
         last = self.k - 1
         self._spin_until(lambda: self._answered(last), self.margin + 1.0)
-        times = {}
+        times: dict[int, float] = {}
+        order = []
         for t, k, _f in self._take():
             times.setdefault(k, t)
+            order.append(k)
         steps = range(first, last + 1)
-        lost = [k for k in steps if k not in times]
+        unanswered = [k for k in steps if k not in times]
+        newest = max(times, default=first - 1)
+        lost = [k for k in unanswered if k > newest]       # no newer answer: nothing superseded them
+        superseded = len(unanswered) - len(lost)
+        backward = [(a, b) for a, b in zip(order, order[1:]) if b <= a]
         delays = np.array([times[k] - self.sent[k] for k in steps if k in times])
         late = int(np.sum(delays > cfg.dt)) if delays.size else 0
         p50, p99 = ((np.percentile(delays, 50) * 1e3, np.percentile(delays, 99) * 1e3)
                     if delays.size else (math.nan, math.nan))
-        detail = (f'{n} states at {1 / cfg.dt:g} Hz: {n - len(lost)} answered, {late} late '
-                  f'(after the next state), {len(lost)} unanswered; latency p50 {p50:.2f} ms '
-                  f'p99 {p99:.2f} ms')
-        return [Check('answers every step', mode, not lost, detail)]
+        allowed = int(cfg.max_superseded * n)
+        ok = not lost and not backward and superseded <= allowed
+        detail = (f'{n} states at {1 / cfg.dt:g} Hz: {len(times)} answered, {superseded} superseded '
+                  f'(allowed {allowed}), {len(lost)} lost, {late} late (after the next state); '
+                  f'latency p50 {p50:.2f} ms p99 {p99:.2f} ms'
+                  + (f'; answers out of step order (first: {backward[0][1]} after {backward[0][0]})'
+                     if backward else ''))
+        return [Check('answers every step', mode, ok, detail)]
 
     def _phase_watchdog(self, mode: str) -> Check:
         cfg = self.config
@@ -525,19 +556,29 @@ class _Harness:
             problems.append(f'engaged, state {k1} not answered within {self.margin:g} s')
         # a command releases it; its own state may have been answered with zero
         # already (engaged: every new state at once), so allow a few steps
-        cmd = np.full(layout.N_JACKS, 0.1 * self.jack_params.force_limit)
+        # within the margin, not a number of steps: engaged, every state is
+        # answered at once, and under load DDS delivered the first command
+        # after the silence 50-70 ms after its state (measured), by then 20-30
+        # states later; the driver is not at fault for that delay
         released = False
-        for _ in range(5):
+        give_up = time.monotonic() + self.margin
+        tries = 0
+        while not released and (tries < 5 or time.monotonic() < give_up):
+            tries += 1
+            cmd = self._release_command()
             applied = JackModelStep(self.reference, cmd).force
+            ramp = JackModelStep(self.reference, zero[0]).force
             k2, d2, f2 = self._lockstep(cmd, [cmd, zero[0]], wait=self.margin + 5.0)
-            if f2 is not None and np.max(np.abs(f2 - applied)) <= self.config.tolerance:
-                released = True
-                break
+            if f2 is None:
+                continue
+            to_cmd, to_zero = (float(np.max(np.abs(f2 - f))) for f in (applied, ramp))
+            released = to_cmd <= self.config.tolerance and to_cmd < to_zero
         if not released:
-            problems.append(f'commands did not release the watchdog within 5 steps (to {k2})')
+            problems.append(f'commands did not release the watchdog within {self.margin:g} s '
+                            f'({tries} steps, to {k2})')
         detail = (f'timeout {self.timeout:g} s: first zero answer {delay:.3f} s after the oldest '
                   f'unanswered state (allowed {self.timeout:g}..{self.timeout + self.margin:g} s); '
-                  f'engaged answers at once; a command releases it'
+                  f'engaged answers at once; commands release it (after {tries} steps)'
                   if not problems else '; '.join(problems))
         return Check('watchdog', mode, not problems, detail)
 
