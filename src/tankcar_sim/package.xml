@@ -12,6 +12,7 @@
   <exec_depend>tankcar_lqr</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- pip keys: rosbags from ros/rosdistro's rosdep/python.yaml; dask and distributed

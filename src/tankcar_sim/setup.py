@@ -18,7 +18,7 @@ setup(
         ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.xml')),
     ],
-    install_requires=['tankcar_ros', 'tankcar_track', 'tankcar_lqr', 'numpy', 'scipy', 'PyYAML',
+    install_requires=['tankcar_ros', 'tankcar_track', 'tankcar_lqr', 'numpy', 'scipy', 'numba', 'PyYAML',
                       'matplotlib', 'rosbags', 'mcap'],
     zip_safe=True,
     maintainer='tankcar maintainers',

@@ -315,8 +315,8 @@ def test_quasi_static_state_converges_at_the_flange_kink():
     assert np.count_nonzero(term.evaluate(x0, ws).flange_force) >= 2      # static flange loads
 
 
-def test_one_column_force_is_the_numpy_path_bit_for_bit_through_flange_contact():
-    """force() of one column (the plant node's path, Python floats) equals the array path exactly."""
+def test_one_column_force_is_the_batch_force_bit_for_bit_through_flange_contact():
+    """force() of one column (the plant node's path) equals the column of a batch exactly."""
     from tankcar_sim.simulation.discrete import step
     from tankcar_sim.simulation.scenario import paper_scenario
     from tankcar_sim.simulation.simulate import excitation_w, initial_state, vehicle_plant
@@ -329,8 +329,40 @@ def test_one_column_force_is_the_numpy_path_bit_for_bit_through_flange_contact()
     in_contact = 0
     for k in range(sc.n_steps):
         f = term.force(x, w[k])
-        assert np.array_equal(f, term._evaluate(x, w[k], full=False)), k
         assert np.array_equal(f, term.force(x[:, None], w[k][:, None])[:, 0]), k
         in_contact += bool(np.any(term.evaluate(x, w[k]).flange_force > 0.0))
         x = step(plant, x, np.zeros(layout.N_JACKS), w[k])
     assert in_contact > 10  # the comparison covered flange contact
+
+
+@pytest.mark.parametrize('saturation, flange', [(True, True), (True, False), (False, True), (False, False)])
+def test_compiled_force_equals_the_closed_form_laws_per_wheel(model, saturation, flange):
+    """The compiled kernel against the module doc's laws, written out with the public closed forms.
+
+    Quantities span no contact, flange contact, partial and full sliding and lifted wheels.
+    """
+    term = WheelRailContact(model, saturation=saturation, flange=flange)
+    rng = np.random.default_rng(11)
+    n = 600
+    scale = np.concatenate([np.full(22, 4e-3), np.full(22, 0.3)])
+    x = rng.normal(size=(44, n)) * scale[:, None] * rng.choice([0.05, 0.3, 1.0, 3.0], size=n)
+    w = rng.normal(size=(48, n)) * 4e-3
+    rows, r0 = term.rows
+    z = (rows @ np.vstack([x, w]) + r0[:, None]).reshape(6, 8, n)
+    pen, spring, fx, fy, mz, limit = z
+    # flange: P = max(0, k d + c d_dot) in contact -- the spring row is k d + c d_dot itself
+    p = np.where(pen > 0.0, np.maximum(spring, 0.0), 0.0) if flange else np.zeros_like(pen)
+    push = p[4:] - p[:4]                                       # P_R - P_L on each wheelset
+    # friction limit with the flange's load transfer r0/(2a): onto the flanging wheel
+    mu_q = np.maximum(limit + term.mu * term.transfer * np.concatenate([-push, push]), 0.0)
+    eps = saturation_factor(np.hypot(fx, fy), mu_q) if saturation else np.ones_like(pen)
+    dfy, dmz = (eps - 1.0) * fy, (eps - 1.0) * mz
+    expected = np.concatenate([dfy[:4] + dfy[4:] + push, dmz[:4] + dmz[4:]])
+    got = term.force(x, w)
+    assert np.any(pen > 0) and np.any(mu_q == 0.0)                            # branches covered
+    assert np.any(eps < 0.5) or not saturation
+    assert np.any(got != 0.0) or not (saturation or flange)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9 * np.max(np.abs(expected)))
+    st = term.evaluate(x, w)
+    np.testing.assert_allclose(st.flange_force, p, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(st.saturation, eps, rtol=1e-12, atol=1e-15)

@@ -27,6 +27,7 @@ REQUIREMENT_KEYS: dict[str, tuple[str, str]] = {
     'ros-ament-index-python': ('ament_index_python', 'ament_index_python'),
     'numpy': ('numpy', 'python3-numpy'),
     'scipy': ('scipy', 'python3-scipy'),
+    'numba': ('numba', 'python3-numba'),
     'control': ('control', 'python-control-pip'),         # rosdistro pip key
     'rosbags': ('rosbags', 'python3-rosbags-pip'),        # rosdistro pip key
     'matplotlib': ('matplotlib', 'python3-matplotlib'),

@@ -66,6 +66,11 @@ class NonlinearTerm(Protocol):
         substeps: sub-steps per plant step, int >= 1 (``f`` is held over
             each sub-step of ``dt / substeps``).
         name: optional; names the term in error messages (default: its class).
+
+    Optional method ``advance_column(sub, x, held, w) -> x_next``: the
+    term's own implementation of :func:`step`'s sub-step loop for one
+    column (``x`` (n,)), the same arithmetic compiled (it may round
+    differently from the array loop, never more than rounding).
     """
 
     input_matrix: np.ndarray
@@ -288,6 +293,9 @@ def step(plant: Plant, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarra
         return plant.Ad @ x + plant.Bd @ u + plant.Gd @ w
     sub = plant.substep
     held = sub.Bd @ u + sub.Gd @ w   # u and w are held over the whole step
+    column = getattr(term, 'advance_column', None)
+    if column is not None and x.ndim == 1:
+        return column(sub, x, held, w)   # the same sub-steps, compiled (NonlinearTerm)
     want = (sub.Nd.shape[1],) + x.shape[1:]
     for _ in range(term.substeps):
         f = np.asarray(term.force(x, w), dtype=float)

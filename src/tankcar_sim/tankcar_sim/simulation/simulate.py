@@ -62,8 +62,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,6 +71,7 @@ import numpy as np
 
 from tankcar_lqr.controllers import Controller, Passive, StaticGain
 
+from tankcar_ros.blas import blas_threads, openblas_controls
 from tankcar_sim.vehicle import layout
 from tankcar_sim.simulation.actuator import JackActuator, JackParams
 from tankcar_sim.simulation.contact_batch import (_W_BLOCK, SubstepPrediction, _Car, _contact_outputs, _Kernel,
@@ -502,66 +502,8 @@ _CLIP_MARGIN = 1e-9
 
 _GEMM: Any = None
 
-#: (get, set) pairs of the OpenBLAS thread controls loaded in this process.
-_BLAS_CONTROLS: list[tuple[Any, Any]] | None = None
-
-
-def _openblas_controls() -> list[tuple[Any, Any]]:
-    """Thread getters/setters of every OpenBLAS loaded in this process (numpy's, SciPy's).
-
-    Found the way ``threadpoolctl`` does it, reduced to what is needed here:
-    the shared objects named ``*openblas*`` in ``/proc/self/maps`` and their
-    ``[scipy_]openblas_{get,set}_num_threads[64_]`` symbols. Empty where that
-    is not available (non-Linux, other BLAS): limiting threads is then a no-op.
-    """
-    global _BLAS_CONTROLS
-    if _BLAS_CONTROLS is None:
-        import ctypes
-        controls: list[tuple[Any, Any]] = []
-        try:
-            with open('/proc/self/maps') as maps:
-                paths = sorted({line.split()[-1] for line in maps
-                                if 'openblas' in line.lower() and '.so' in line})
-        except OSError:
-            paths = []
-        for path in paths:
-            try:
-                lib = ctypes.CDLL(path)
-            except OSError:
-                continue
-            for prefix in ('scipy_openblas', 'openblas'):
-                for suffix in ('64_', ''):
-                    get = getattr(lib, f'{prefix}_get_num_threads{suffix}', None)
-                    put = getattr(lib, f'{prefix}_set_num_threads{suffix}', None)
-                    if get is not None and put is not None:
-                        get.restype, put.argtypes = ctypes.c_int, [ctypes.c_int]
-                        controls.append((get, put))
-                        break
-                else:
-                    continue
-                break
-        _BLAS_CONTROLS = controls
-    return _BLAS_CONTROLS
-
-
-@contextmanager
-def _blas_threads(n: int | None) -> Iterator[None]:
-    """Limit OpenBLAS to ``n`` threads inside the block (``None``: leave as is).
-
-    The batch engine already keeps two threads busy (the step loop and the
-    track prefetch); OpenBLAS threads on top only spin: measured 2.6x the
-    engine CPU time per realisation with OpenBLAS's default 2 threads on 2
-    cores. Process-wide while active (BLAS has no per-thread setting).
-    """
-    controls = _openblas_controls() if n is not None else []
-    saved = [get() for get, _ in controls]
-    for _, put in controls:
-        put(int(n))
-    try:
-        yield
-    finally:
-        for (_, put), value in zip(controls, saved):
-            put(value)
+_openblas_controls = openblas_controls   # the tests' and benchmarks' name
+_blas_threads = blas_threads
 
 
 def _np_gemm(alpha: float, a: np.ndarray, b: np.ndarray, beta: float, c: np.ndarray,

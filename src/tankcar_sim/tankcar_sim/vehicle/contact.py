@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankcar_sim.vehicle import layout
+from tankcar_sim.vehicle.contact_kernel import TINY as _TINY, advance_column, combine_forces, wheel_rail_forces
 from tankcar_sim.vehicle.params import CHOICE_PARAMS
 
 __all__ = ['ContactError', 'CONTACT_MODELS', 'DEFAULT_SUBSTEPS', 'FORCE_NAMES', 'WHEEL_NAMES',
@@ -85,8 +86,6 @@ FORCE_NAMES: tuple[str, ...] = (tuple(f'wheelset{j}_lateral_force' for j in _J)
                                 + tuple(f'wheelset{j}_yaw_moment' for j in _J))
 
 #: Blocks of :attr:`WheelRailContact.rows`, 8 rows each (the wheels in :data:`WHEEL_NAMES` order).
-#: Force (N) below which a friction limit or a creep force counts as zero (avoids 0/0).
-_TINY = 1e-9
 _BLOCKS = ('penetration', 'flange_spring', 'creep_longitudinal', 'creep_lateral', 'creep_yaw', 'friction_limit')
 
 
@@ -277,18 +276,9 @@ class WheelRailContact:
         # so a caller's reused buffer cannot give a stale result; the arithmetic is the same either way).
         self._w_key: np.ndarray | None = None
         self._w_part: np.ndarray | None = None
-        # Flange forces P (left wheels, then right) -> rail-on-wheelset lateral force (+y): P_R - P_L.
-        push = np.hstack([-np.eye(n), np.eye(n)])
-        # ... and -> friction limit mu Q of each wheel: left wheel gains -r0/(2a) of the push.
-        self._limit_transfer = self.mu * self.transfer * np.vstack([-push, push])
-        # [corrections of F_y (8), of M_z (8), P (8)] -> f = [lateral (4); yaw (4)].
-        total = np.zeros((2 * n, 6 * n))
-        total[:n, :2 * n] = np.hstack([np.eye(n), np.eye(n)])
-        total[n:, 2 * n:4 * n] = np.hstack([np.eye(n), np.eye(n)])
-        total[:n, 4 * n:] = push
-        self._total = total if self.flange else total[:, :4 * n]
-        self._total_saturation = total[:, :4 * n]
-        self._push = push
+        # the flange's share of the friction limit: the per-wheel part is compiled (contact_kernel)
+        self._mu_transfer = self.mu * self.transfer
+        self._sub_cache: tuple | None = None   # (sub-step matrices, their C-ordered Ad, Nd)
 
     @property
     def is_zero(self) -> bool:
@@ -317,44 +307,27 @@ class WheelRailContact:
         return x, w
 
     def _evaluate(self, x: np.ndarray, w: np.ndarray, full: bool):
-        z = self._blocks(x, w)
-        pen, spring, fx, fy, limit = z[0], z[1], z[2], z[3], z[5]
-        if self.flange:
-            flange = np.maximum(spring, 0.0) * (pen > 0.0)     # P = max(0, k d + c d_dot) in contact
-        else:
-            flange = None
-        if self.saturation:
-            if flange is not None:
-                limit = np.maximum(limit + self._limit_transfer @ flange, 0.0)   # mu Q with the flange's transfer
-            else:
-                limit = np.maximum(limit, 0.0)
-            f_lin = np.sqrt(fx * fx + fy * fy)
-            v = f_lin / np.maximum(limit, _TINY)
-            # epsilon - 1: -v/3 + v^2/27 below full sliding (v < 3), mu Q / F - 1 at it (-1 lifted).
-            e1 = np.where(v < 3.0, v * (v * (1.0 / 27.0) - 1.0 / 3.0), limit / np.maximum(f_lin, _TINY) - 1.0)
-            corr = e1 * z[3:5]                                   # corrections of F_y and M_z per wheel
-            parts = corr.reshape((4 * layout.N_WHEELSETS,) + x.shape[1:])
-            if flange is not None:
-                f = self._total @ np.concatenate([parts, flange])
-            else:
-                f = self._total_saturation @ parts
-        elif flange is not None:
-            e1 = None
-            f = np.concatenate([self._push @ flange, np.zeros_like(flange[:layout.N_WHEELSETS])])
-        else:
-            e1 = None
-            f = np.zeros((2 * layout.N_WHEELSETS,) + x.shape[1:])
+        z = self._blocks(x, w).reshape(len(_BLOCKS) * 2 * layout.N_WHEELSETS, -1)
+        cols = z.shape[1]
+        n, n8 = layout.N_WHEELSETS, 2 * layout.N_WHEELSETS
+        f = np.empty((n8, cols))
+        if self.is_zero:
+            f[...] = 0.0
+            if not full:
+                return f if x.ndim > 1 else f[:, 0]
+        parts, e1 = np.empty((3 * n8, cols)), np.empty((n8, cols))
+        wheel_rail_forces(z, self._mu_transfer, self.flange, self.saturation, f, parts, e1)
+        if x.ndim == 1:
+            f, parts, e1, z = f[:, 0], parts[:, 0], e1[:, 0], z[:, 0]
         if not full:
             return f
-        n = layout.N_WHEELSETS
-        flange = np.zeros_like(pen) if flange is None else flange
-        eps = np.ones_like(pen) if e1 is None else e1 + 1.0
-        dfy = np.zeros_like(pen) if e1 is None else e1 * fy
+        flange, dfy = parts[2 * n8:], parts[:n8]
         # Y: left wheel -F_y,L, right wheel +F_y,R (outward positive), plus the flange force.
         dy = np.concatenate([-dfy[:n], dfy[n:]]) + flange
         dq = self.transfer * f[:n]
-        return ContactState(flange_force=flange, penetration=pen, saturation=eps, lateral_force=f[:n],
-                            yaw_moment=f[n:], wheel_lateral=dy, wheel_load=np.concatenate([-dq, dq]))
+        return ContactState(flange_force=flange, penetration=z[:n8], saturation=e1 + 1.0,
+                            lateral_force=f[:n], yaw_moment=f[n:], wheel_lateral=dy,
+                            wheel_load=np.concatenate([-dq, dq]))
 
     def column_kernel(self, n_cols: int) -> 'ColumnForceKernel':
         """Return the force evaluation from the affine quantities (batch engine, :class:`ColumnForceKernel`)."""
@@ -372,39 +345,34 @@ class WheelRailContact:
         """
         if x.shape[0] != layout.N_STATES or w.shape[0] != layout.N_DISTURBANCES or x.ndim != w.ndim:
             x, w = self._check(x, w)
-        if x.ndim == 1 and self.saturation and self.flange:
-            return self._force_single(x, w)
         return self._evaluate(x, w, full=False)
 
-    def _force_single(self, x: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """:meth:`_evaluate`'s ``f`` for one column, the per-wheel part in Python floats.
+    def advance_column(self, sub, x: np.ndarray, held: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Return one plant step of one column (the sub-step loop of :func:`~tankcar_sim.simulation.discrete.step`).
 
-        The plant node steps one column 4 sub-steps per 1 ms in realtime; there
-        the ~25 numpy calls on 8-element arrays cost ~80 us per evaluation, the
-        same arithmetic on floats ~50 us (measured on this busy 2-core VM; the
-        formulas have a third copy in :class:`ColumnForceKernel`, which is no
-        faster for one column: 56 us). Bit for bit the numpy path: the
-        element-wise operations are the same IEEE operations in the same order
-        (``+ - * /``, ``sqrt`` correctly rounded, ``max``), the two small
-        products stay numpy calls on the same operands (tested).
+        Compiled (:func:`~tankcar_sim.vehicle.contact_kernel.advance_column`):
+        the plant node's step in realtime, 4 sub-steps of a 44-state product
+        and the force, costs a few microseconds instead of ~100 as numpy calls.
+
+        Args:
+            sub: the plant's :class:`~tankcar_sim.simulation.discrete.SubstepMatrices`.
+            x: (44,) state; held: (44,) ``B_h u + G_h w``; w: (48,) excitation.
         """
-        n8 = 2 * layout.N_WHEELSETS
-        z = self._blocks(x, w).reshape(-1).tolist()
-        pen, spring, fx, fy, mz = z[:n8], z[n8:2 * n8], z[2 * n8:3 * n8], z[3 * n8:4 * n8], z[4 * n8:5 * n8]
-        flange = [max(sp, 0.0) if pe > 0.0 else 0.0 for pe, sp in zip(pen, spring)]
-        # no flange force: the transfer is exactly zero (mu Q + 0 = mu Q), skip its product
-        transfer = (self._limit_transfer @ np.array(flange)).tolist() if any(flange) else [0.0] * n8
-        parts = [0.0] * (3 * n8)
-        tiny = _TINY
-        for i, (lim, tr, a, b, m) in enumerate(zip(z[5 * n8:], transfer, fx, fy, mz)):
-            lim = max(lim + tr, 0.0)
-            f_lin = math.sqrt(a * a + b * b)
-            v = f_lin / max(lim, tiny)
-            e1 = v * (v * (1.0 / 27.0) - 1.0 / 3.0) if v < 3.0 else lim / max(f_lin, tiny) - 1.0
-            parts[i] = e1 * b
-            parts[n8 + i] = e1 * m
-        parts[2 * n8:] = flange
-        return self._total @ np.array(parts)
+        part = self._rw @ w
+        part += self._r0
+        return advance_column(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(held),
+                              self._sub_ad(sub), self._sub_nd(sub), self._rx, part, self._mu_transfer,
+                              self.flange, self.saturation, self.substeps)
+
+    def _sub_ad(self, sub) -> np.ndarray:
+        cache = self._sub_cache
+        if cache is None or cache[0] is not sub:
+            cache = self._sub_cache = (sub, np.ascontiguousarray(sub.Ad), np.ascontiguousarray(sub.Nd))
+        return cache[1]
+
+    def _sub_nd(self, sub) -> np.ndarray:
+        self._sub_ad(sub)
+        return self._sub_cache[2]
 
     def evaluate(self, x, w) -> ContactState:
         """All contact quantities (:class:`ContactState`) at ``(x, w)`` (same shapes as :meth:`force`)."""
@@ -417,17 +385,16 @@ class WheelRailContact:
 
 
 class ColumnForceKernel:
-    r"""The force of :meth:`WheelRailContact.force` from its affine quantities, without allocations.
+    r"""The force of :meth:`WheelRailContact.force` from its affine quantities, into preallocated buffers.
 
     The batch engine (:mod:`tankcar_sim.simulation.contact_batch`) predicts the
     affine quantities ``z = R_x x + R_w w + r_0`` of every sub-step itself
     (:attr:`WheelRailContact.rows`: blocks of :data:`_BLOCKS`, 8 wheels each)
-    as columns ``(48, n_cols)``; this evaluates ``f`` from them with the
-    formulas of :meth:`WheelRailContact.force` (the same expressions element
-    by element; the two small 8-wide products may round differently, their
-    summation order being BLAS's), into preallocated buffers: the step loop
-    calls it once per sub-step, so the number of numpy calls is what costs,
-    and each block is one contiguous (8, n_cols) slab.
+    as columns ``(48, n_cols)``; this evaluates ``f`` from them with the one
+    kernel of :meth:`WheelRailContact.force`
+    (:func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`), so it is
+    that force bit for bit, without allocations (the step loop calls it once
+    per sub-step).
 
     Args:
         term: the contact term.
@@ -439,17 +406,15 @@ class ColumnForceKernel:
         self.term = term
         self.n_cols = int(n_cols)
         self._parts = np.zeros((3 * n8, self.n_cols))   # [corr F_y (8), corr M_z (8), P (8)]
-        self._mask = np.empty((n8, self.n_cols), dtype=bool)
-        self._v, self._e, self._lim = (np.empty((n8, self.n_cols)) for _ in range(3))
-        self._ab = np.empty((2 * n8, self.n_cols))
-        self._p_set = False
+        self._e1 = np.empty((n8, self.n_cols))
+        self._mu_transfer = term.mu * term.transfer
 
     def __call__(self, z: np.ndarray, out: np.ndarray, parts: np.ndarray | None = None) -> np.ndarray:
         """Write ``f`` (8, n_cols) (:data:`FORCE_NAMES` order) for the quantities ``z`` (48, n_cols) into ``out``.
 
         Args:
-            z: affine quantities, row blocks of :data:`_BLOCKS` (C-contiguous for speed).
-            out: (8, n_cols) receiving the forces.
+            z: affine quantities, row blocks of :data:`_BLOCKS`, C-contiguous.
+            out: C-contiguous (8, n_cols) receiving the forces.
             parts: optional C-contiguous (24, n_cols) receiving the per-wheel parts
                 ``[e1 F_y (8), e1 M_z (8), P (8)]`` (:meth:`contact_state` makes the
                 outputs' corrections from them); default an internal buffer.
@@ -458,58 +423,8 @@ class ColumnForceKernel:
             ``out``.
         """
         t = self.term
-        n8 = 2 * layout.N_WHEELSETS
-        pen, spring, limit = z[:n8], z[n8:2 * n8], z[5 * n8:]
-        own = parts is None
-        if own:
-            parts = self._parts
-        flange = parts[2 * n8:]
-        # Exact shortcut: no wheel beyond its clearance anywhere -> P = 0 and mu Q unchanged, the
-        # general formulas' values (max(.,0) * False = 0, limit + 0 = limit). NaN goes the general way.
-        contact = t.flange and not pen.max() <= 0.0
-        if contact:
-            np.maximum(spring, 0.0, out=flange)               # P = max(0, k d + c d_dot) in contact
-            np.greater(pen, 0.0, out=self._mask)
-            np.multiply(flange, self._mask, out=flange)
-        elif not own or self._p_set:
-            flange[...] = 0.0        # the parts' P of this call (the own buffer: once after a contact)
-        if own:
-            self._p_set = contact
-        if not t.saturation:
-            parts[:2 * n8] = 0.0
-            if contact:
-                np.matmul(t._push, flange, out=out[:layout.N_WHEELSETS])
-                out[layout.N_WHEELSETS:] = 0.0
-            else:
-                out[...] = 0.0
-            return out
-        lim, ab, v, e1 = self._lim, self._ab, self._v, self._e
-        if contact:
-            np.matmul(t._limit_transfer, flange, out=lim)        # mu Q with the flange's transfer
-            np.add(limit, lim, out=lim)
-        else:
-            lim = limit
-        np.multiply(z[2 * n8:4 * n8], z[2 * n8:4 * n8], out=ab)   # F_x^2, F_y^2 (adjacent blocks)
-        a = ab[:n8]
-        np.add(a, ab[n8:], out=a)
-        np.sqrt(a, out=a)                                        # F = |(F_x, F_y)|
-        b = ab[n8:]
-        np.maximum(lim, _TINY, out=b)      # = max(max(mu Q, 0), TINY): the clip at 0 is needed below only
-        np.divide(a, b, out=v)
-        # epsilon - 1 = v (v/27 - 1/3) below full sliding; mu Q / F - 1 at it (rare: fixed up after).
-        np.multiply(v, 1.0 / 27.0, out=e1)
-        np.subtract(e1, 1.0 / 3.0, out=e1)
-        np.multiply(e1, v, out=e1)
-        if not v.max() < 3.0:
-            full = ~(v < 3.0)
-            e1[full] = np.maximum(lim[full], 0.0) / np.maximum(a[full], _TINY) - 1.0
-        cols = z.shape[1]
-        np.multiply(z[3 * n8:5 * n8].reshape(2, n8, cols), e1,
-                    out=parts[:2 * n8].reshape(2, n8, cols))     # corrections of F_y and M_z
-        if contact:
-            np.matmul(t._total, parts, out=out)
-        else:
-            np.matmul(t._total_saturation, parts[:2 * n8], out=out)
+        wheel_rail_forces(z, self._mu_transfer, t.flange, t.saturation, out,
+                          self._parts if parts is None else parts, self._e1)
         return out
 
     def contact_state(self, parts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -519,14 +434,9 @@ class ColumnForceKernel:
         from the parts a call of this kernel recorded.
         """
         t, n, n8 = self.term, layout.N_WHEELSETS, 2 * layout.N_WHEELSETS
-        flange = parts[2 * n8:]
-        f = (t._total if t.flange else np.hstack([t._total_saturation, np.zeros((2 * n, n8))])) @ parts
-        if not t.saturation:
-            dfy = np.zeros_like(flange)
-        else:
-            dfy = parts[:n8]
+        flange, dfy = parts[2 * n8:], parts[:n8]
         dy = np.concatenate([-dfy[:n], dfy[n:]]) + flange
-        dq = t.transfer * f[:n]
+        dq = t.transfer * combine_forces(parts)[:n]
         return dy, np.concatenate([-dq, dq]), flange
 
 

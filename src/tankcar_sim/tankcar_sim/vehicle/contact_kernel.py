@@ -1,0 +1,159 @@
+r"""The wheel-rail contact force from its affine quantities: the one compiled kernel.
+
+:class:`tankcar_sim.vehicle.contact.WheelRailContact` evaluates its 48
+affine quantities ``z = R_x x + R_w w + r_0`` (8 wheels per block:
+penetration ``delta``, flange spring ``k_f delta + c_f delta_dot``, linear
+creep forces ``F_x``, ``F_y``, spin moment ``M_z``, friction limit ``mu Q``)
+and hands them to :func:`wheel_rail_forces`, which does the rest per wheel
+and batch column (module doc of :mod:`~tankcar_sim.vehicle.contact`):
+
+.. math::
+    P &= \max(0, k_f \delta + c_f \dot\delta) \ [\delta > 0], \qquad
+    \mu Q' = \max\bigl(0, \mu Q \pm \mu \tfrac{r_0}{2a} (P_L - P_R)\bigr), \\
+    v &= F / \max(\mu Q', \epsilon_0), \quad F = \sqrt{F_x^2 + F_y^2}, \qquad
+    \varepsilon - 1 = \begin{cases} v (v/27 - 1/3) & v < 3 \\
+                       \mu Q' / \max(F, \epsilon_0) - 1 & \text{else} \end{cases}
+
+and the generalized forces per wheelset ``j`` (left ``L``, right ``R``)
+
+.. math::
+    \Delta F_{y,j} = ((\Delta F_{y,L} + \Delta F_{y,R}) - P_L) + P_R, \qquad
+    \Delta M_{z,j} = \Delta M_{z,L} + \Delta M_{z,R}
+
+with ``Delta F_y = (epsilon - 1) F_y``, ``Delta M_z = (epsilon - 1) M_z``, in
+this order of operations. One formula for every path: the plant node's
+single column, the offline and batch reference loops and the fast batch
+engine; compiled with numba (no fast-math: plain IEEE operations, the same
+per column whatever the batch width or the path; the affine products before
+it are BLAS's and may round differently for other widths). Why compiled: per
+column and sub-step this is ~150 floating-point operations, and as numpy
+calls on 8-element slabs it cost 50-80 us, 4 times per 1 ms plant step in
+the realtime plant node and ~15 calls per sub-step in the batch engine.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ['TINY', 'wheel_rail_forces', 'combine_forces', 'advance_column']
+
+#: Force (N) below which a friction limit or a creep force counts as zero (avoids 0/0).
+TINY = 1e-9
+
+_N = 4          # wheelsets
+_N8 = 2 * _N    # wheels: left 1-4, then right 1-4
+
+
+@njit(cache=True, nogil=True)
+def wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1):  # pragma: no cover - compiled
+    """Write the contact forces of the quantities ``z`` (module doc).
+
+    Args:
+        z: (48, c) C-contiguous affine quantities, blocks of 8 wheels.
+        mu_transfer: ``mu r_0 / (2 a)``, the friction limit's share of a flange force.
+        flange: apply the flange contact.
+        saturation: apply the creep saturation.
+        f: (8, c) receives the generalized forces (lateral per wheelset, then yaw).
+        parts: (24, c) receives ``[(eps - 1) F_y (8), (eps - 1) M_z (8), P (8)]``.
+        e1: (8, c) receives ``eps - 1`` (0 without the saturation).
+    """
+    cols = z.shape[1]
+    third = 1.0 / 3.0
+    ninth3 = 1.0 / 27.0
+    for c in range(cols):
+        for i in range(_N8):
+            p = 0.0
+            if flange and z[i, c] > 0.0:
+                s = z[_N8 + i, c]
+                p = s if (s > 0.0 or s != s) else 0.0
+            parts[2 * _N8 + i, c] = p
+        for i in range(_N8):
+            if saturation:
+                j = i % _N
+                pl = parts[2 * _N8 + j, c]
+                pr = parts[2 * _N8 + _N + j, c]
+                # left wheel gains mu r0/(2a) (P_L - P_R), the right one the opposite
+                if i < _N:
+                    shift = mu_transfer * pl - mu_transfer * pr
+                else:
+                    shift = mu_transfer * pr - mu_transfer * pl
+                lim = z[5 * _N8 + i, c] + shift
+                if not lim > 0.0:
+                    lim = 0.0 if lim <= 0.0 else lim      # NaN stays NaN
+                a = z[2 * _N8 + i, c]
+                b = z[3 * _N8 + i, c]
+                f_lin = np.sqrt(a * a + b * b)
+                # max(., TINY) as numpy's: NaN propagates
+                v = f_lin / (lim if (lim > TINY or lim != lim) else TINY)
+                if v < 3.0:
+                    e = v * (v * ninth3 - third)
+                else:
+                    e = lim / (f_lin if (f_lin > TINY or f_lin != f_lin) else TINY) - 1.0
+                e1[i, c] = e
+                parts[i, c] = e * b
+                parts[_N8 + i, c] = e * z[4 * _N8 + i, c]
+            else:
+                e1[i, c] = 0.0
+                parts[i, c] = 0.0
+                parts[_N8 + i, c] = 0.0
+        for j in range(_N):
+            f[j, c] = ((parts[j, c] + parts[_N + j, c]) - parts[2 * _N8 + j, c]) + parts[2 * _N8 + _N + j, c]
+            f[_N + j, c] = parts[_N8 + j, c] + parts[_N8 + _N + j, c]
+
+
+def combine_forces(parts: np.ndarray) -> np.ndarray:
+    """Return the generalized forces (8, c) of recorded ``parts`` (24, c): the kernel's last sums, in numpy.
+
+    The same operations in the same order as :func:`wheel_rail_forces`, so
+    equal to its ``f`` bit for bit.
+    """
+    n, n8 = _N, _N8
+    lateral = ((parts[:n] + parts[n:n8]) - parts[2 * n8:2 * n8 + n]) + parts[2 * n8 + n:]
+    return np.concatenate([lateral, parts[n8:n8 + n] + parts[n8 + n:2 * n8]])
+
+
+@njit(cache=True, nogil=True)
+def advance_column(x, held, sub_ad, sub_nd, rx, w_part, mu_transfer, flange, saturation,
+                   substeps):  # pragma: no cover - compiled
+    r"""Return one plant step of one column: ``substeps`` exponential-Euler sub-steps with the contact.
+
+    .. math:: x \leftarrow A_{d,h} x + (B_{d,h} u + G_{d,h} w) + N_{d,h} f(x, w)
+
+    the loop of :func:`tankcar_sim.simulation.discrete.step`, with the
+    products as plain loops (summed in index order; BLAS may order them
+    otherwise, so this agrees with the array loop to rounding, not bit for bit).
+
+    Args:
+        x: (n,) state.
+        held: (n,) ``B_{d,h} u + G_{d,h} w``, held over the step.
+        sub_ad, sub_nd: (n, n), (n, 8) the sub-step matrices.
+        rx: (48, n) the quantities' state rows; ``w_part``: (48,) ``R_w w + r_0``.
+        mu_transfer, flange, saturation: as :func:`wheel_rail_forces`.
+        substeps: sub-steps per plant step.
+    """
+    n = x.shape[0]
+    q = rx.shape[0]
+    m = sub_nd.shape[1]
+    z = np.empty((q, 1))
+    f = np.empty((m, 1))
+    parts = np.empty((3 * _N8, 1))
+    e1 = np.empty((_N8, 1))
+    cur = x.copy()
+    nxt = np.empty(n)
+    for _ in range(substeps):
+        for r in range(q):
+            acc = 0.0
+            for k in range(n):
+                acc += rx[r, k] * cur[k]
+            z[r, 0] = acc + w_part[r]
+        wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1)
+        for r in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += sub_ad[r, k] * cur[k]
+            nf = 0.0
+            for k in range(m):
+                nf += sub_nd[r, k] * f[k, 0]
+            nxt[r] = (acc + held[r]) + nf
+        cur, nxt = nxt, cur
+    return cur
