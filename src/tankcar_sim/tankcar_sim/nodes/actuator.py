@@ -223,8 +223,9 @@ def make_actuator_node(stop: StopFlag | None = None, *, node_name: str = 'actuat
             self.counts['refused_commands'] += self.core.refusals.total - before
             self._after_input(JACK_COMMAND_TOPIC)
             if was_engaged and not self.core.engaged:
-                k = self.core.last_answered
-                self.get_logger().info(f'commands resumed at step {k}: control active')
+                k = self.core.events[-1]['step']   # the releasing command's step
+                self.get_logger().info(f'commands resumed at step {k} (newest state '
+                                       f'{self.core.newest_state}): control active')
                 self._status('OK', f'commands resumed on {JACK_COMMAND_TOPIC}: control active')
 
         def on_enable(self, msg: Any) -> None:
