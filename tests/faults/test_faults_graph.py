@@ -176,7 +176,7 @@ def test_recorder_sigkilled_bag_is_recovered_within_the_bound_and_reported(
     plant, recorder = procs['plant'], procs['recorder']
     _wait_for_step(plant, 600)  # counted: lockstep runs at the machine's pace (~140 steps/s seen)
     # Pause the car: the graph goes quiet; everything received is flushed within
-    # flush_period + reorder_window (0.25 s) -- the documented bound of what a SIGKILL can lose.
+    # flush_period + 2 x reorder_window (0.45 s) -- the documented bound of what a SIGKILL can lose.
     plant.signal(signal.SIGSTOP)
     bag = plan.out / 'bag'
     seen, stable_since = None, time.monotonic()

@@ -32,7 +32,8 @@ Messages are written in **log-time order**: MCAP readers that replay in file
 order (and ``mcap doctor``) expect ``log_time`` never to decrease through the
 file, and chunks whose time ranges overlap force indexed readers to merge.
 A message is held for ``reorder_window`` seconds (default
-:data:`DEFAULT_REORDER_WINDOW`, 50 ms, on the writer's clock) and then released
+:data:`DEFAULT_REORDER_WINDOW`, 150 ms, on the writer's clock: three
+heartbeats of the graph's writers, the delay of a delivery DDS repairs) and then released
 with everything else that old, sorted by (log time, arrival), except those
 with a log time above the lowest one still held, which wait up to twice the
 window (the recorder hands over topic after topic). Messages that
@@ -51,7 +52,7 @@ at least every ``flush_period`` seconds (default :data:`DEFAULT_FLUSH_PERIOD` =
 file flushed (``Writer.flush()``), or the SQLite transaction is committed.
 Flushing is checked on every :meth:`RawBagWriter.write` and by the owner's timer
 (:meth:`RawBagWriter.flush_if_due`). Hence a SIGKILL loses at most the messages
-handed over during the last ``flush_period + 2 * reorder_window`` (0.25 s by
+handed over during the last ``flush_period + 2 * reorder_window`` (0.45 s by
 default; plus any still queued in DDS and not yet handed over); everything older
 is in the file (in the OS page cache: it survives the process, not a power loss).
 
@@ -114,7 +115,7 @@ DEFAULT_FLUSH_PERIOD = 0.15
 #: Messages are held this long (s, writer's clock; at most twice as long) before
 #: they are released in log-time order, so one that a busy machine delivered a
 #: little late still lands in order (module docstring).
-DEFAULT_REORDER_WINDOW = 0.05
+DEFAULT_REORDER_WINDOW = 0.15
 
 #: Compression choices: MCAP chunk compression (``zstd``, ``lz4``); SQLite 3:
 #: rosbag2's file compression (``zstd``: ``<name>.db3.zstd`` written at close).

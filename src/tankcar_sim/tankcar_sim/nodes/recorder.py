@@ -42,8 +42,9 @@ flush_period : float
     Seconds between flushes (default 0.15).
 reorder_window : float
     Seconds a message is held so that it is written in log-time order
-    (default 0.05; up to twice that). **A SIGKILL loses at most the messages
-    received in the last flush_period + 2 x reorder_window + 0.1 s** (0.35 s
+    (default 0.15: three 50 ms writer heartbeats, the delay of a delivery DDS
+    repairs; up to twice that). **A SIGKILL loses at most the messages
+    received in the last flush_period + 2 x reorder_window + 0.1 s** (0.55 s
     by default; plus any
     still in the DDS queue); :func:`tankcar_sim.bags.recovery.recover_bag`
     restores the rest.
