@@ -479,3 +479,14 @@ def test_external_nodes_plan_join_info_and_estop_path(tmp_path):
                      plan.nodes, scheduling="SCHED_FIFO {'plant': 20, 'actuator': 20}")
     assert estop_info(fifo)['sender_rt_priority'] == 21
     assert estop_info(plan)['sender_rt_priority'] == 0  # normal scheduling: no need
+
+
+def test_conformance_sorts_realtime_answers_into_superseded_lost_and_out_of_order():
+    from tankcar_sim.graph.conformance import ConformanceConfig, ConformanceError, classify_realtime_answers
+    # states 10..19: 12, 13 overtaken by the answer to 14; 18, 19 after the newest answer
+    superseded, lost, backward = classify_realtime_answers([10, 11, 14, 15, 16, 17], 10, 19)
+    assert (superseded, lost, backward) == (2, [18, 19], [])
+    assert classify_realtime_answers([10, 12, 11, 13], 10, 13) == (0, [], [(12, 11)])
+    assert classify_realtime_answers([], 0, 2) == (0, [0, 1, 2], [])
+    with pytest.raises(ConformanceError, match=r'max_superseded must be a share in 0..1, got 1.5'):
+        ConformanceConfig(driver=['x'], out='.', max_superseded=1.5)

@@ -65,7 +65,7 @@ import yaml
 from tankcar_sim.vehicle import layout
 
 __all__ = ['ConformanceError', 'ConformanceConfig', 'Check', 'MODES', 'WATCHDOG_KEYS',
-           'run_conformance', 'format_table', 'default_driver']
+           'run_conformance', 'format_table', 'default_driver', 'classify_realtime_answers']
 
 #: Modes checked, in order (one driver process each).
 MODES: tuple[str, ...] = ('lockstep', 'realtime')
@@ -144,6 +144,28 @@ class Check:
     def as_dict(self) -> dict[str, Any]:
         """JSON form."""
         return {'name': self.name, 'mode': self.mode, 'passed': self.passed, 'detail': self.detail}
+
+
+def classify_realtime_answers(order: Sequence[int], first: int,
+                              last: int) -> tuple[int, list[int], list[tuple[int, int]]]:
+    """Sort the states ``first..last`` of a realtime run by what became of them.
+
+    Args:
+        order: the answered steps in the order their answers arrived.
+        first, last: the states sent (inclusive).
+
+    Returns:
+        ``(superseded, lost, backward)``: the number of states left
+        unanswered with a newer one answered (the supersede rule), the
+        states after the newest answer (nothing superseded them), and the
+        pairs of consecutive answers out of step order.
+    """
+    answered = set(order)
+    newest = max(answered, default=first - 1)
+    unanswered = [k for k in range(first, last + 1) if k not in answered]
+    lost = [k for k in unanswered if k > newest]
+    backward = [(a, b) for a, b in zip(order, order[1:]) if b <= a]
+    return len(unanswered) - len(lost), lost, backward
 
 
 def default_driver() -> list[str]:
@@ -500,11 +522,7 @@ class _Harness:
             times.setdefault(k, t)
             order.append(k)
         steps = range(first, last + 1)
-        unanswered = [k for k in steps if k not in times]
-        newest = max(times, default=first - 1)
-        lost = [k for k in unanswered if k > newest]       # no newer answer: nothing superseded them
-        superseded = len(unanswered) - len(lost)
-        backward = [(a, b) for a, b in zip(order, order[1:]) if b <= a]
+        superseded, lost, backward = classify_realtime_answers(order, first, last)
         delays = np.array([times[k] - self.sent[k] for k in steps if k in times])
         late = int(np.sum(delays > cfg.dt)) if delays.size else 0
         p50, p99 = ((np.percentile(delays, 50) * 1e3, np.percentile(delays, 99) * 1e3)
