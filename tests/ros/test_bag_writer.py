@@ -429,3 +429,41 @@ def test_per_topic_batches_split_by_the_window_still_land_in_order(tmp_path):
     writer.close()
     assert [t for _, t, _ in _file_order(bag)] == sorted(k for k in range(10) for _ in range(2))
     assert writer.late_messages == 0
+
+
+@pytest.mark.parametrize('watermark', [False, True])
+def test_a_lagging_step_topic_holds_the_others_behind_the_watermark(tmp_path, watermark):
+    """A repaired delivery later than the window is late without a watermark, in order with one."""
+    clock = FakeClock()
+    bag = tmp_path / 'bag'
+    writer = _open_writer(bag, flush_period=0.2, reorder_window=0.05, clock=clock, monotonic=False,
+                          watermark_topics=(STATE, CLOCK) if watermark else ())
+    writer.write_many(STATE, [(k, _state_cdr(k)) for k in range(10)])
+    writer.write_many(CLOCK, [(k, _clock_cdr(k)) for k in range(4)])   # clock 4.. delayed
+    clock.t = 0.08   # past the window, within twice the window
+    assert writer.flush() == (8 if watermark else 14)   # watermark min(9, 3) = 3: steps 0..3 of both
+    writer.write_many(CLOCK, [(k, _clock_cdr(k)) for k in range(4, 10)])
+    clock.t = 0.2
+    writer.flush()
+    writer.close()
+    times = [t for _, t, _ in _file_order(bag)]
+    assert times == sorted(times)
+    if watermark:
+        assert writer.late_messages == 0 and times == sorted(list(range(10)) * 2)
+    else:
+        assert writer.late_messages == 5       # clock 4..8 came after state 9 was written
+
+
+def test_a_stopped_step_topic_holds_the_others_at_most_twice_the_window(tmp_path):
+    clock = FakeClock()
+    bag = tmp_path / 'bag'
+    writer = _open_writer(bag, flush_period=0.2, reorder_window=0.05, clock=clock, monotonic=False,
+                          watermark_topics=(STATE, CLOCK))
+    writer.write_many(CLOCK, [(0, _clock_cdr(0))])
+    writer.write_many(STATE, [(k, _state_cdr(k)) for k in range(5)])   # the clock stopped at 0
+    clock.t = 0.09
+    assert writer.flush() == 2         # state 0 and clock 0: the rest waits
+    clock.t = 0.11
+    assert writer.flush() == 4         # held twice the window: written anyway, in order
+    writer.close()
+    assert writer.late_messages == 0

@@ -78,7 +78,14 @@ from typing import Any
 
 from tankcar_ros.process import TeardownDeadline, middleware_teardown
 from tankcar_sim.bags import writer as bagcore
+from tankcar_lqr.node import SENSORS_TOPIC
+from tankcar_sim.cores.common import CLOCK_TOPIC, JACK_COMMAND_TOPIC, JACK_FORCE_TOPIC, STATE_TOPIC, TRACK_TOPIC
 from tankcar_ros.process import apply_discovery_default
+
+#: Topics with one message per step, in step order: the watermark of a lockstep bag
+#: (:class:`tankcar_sim.bags.writer.RawBagWriter` ``watermark_topics``).
+STEP_TOPICS: tuple[str, ...] = (STATE_TOPIC, JACK_COMMAND_TOPIC, JACK_FORCE_TOPIC, TRACK_TOPIC,
+                                CLOCK_TOPIC, SENSORS_TOPIC)
 
 __all__ = ['SPIN_TIMEOUT', 'make_recorder_class', 'main']
 
@@ -163,7 +170,9 @@ def make_recorder_class() -> type:
                 compression=str(self._param('compression')), custom_data=custom,
                 flush_period=float(self._param('flush_period')),
                 reorder_window=float(self._param('reorder_window')),
-                monotonic=not self.by_stamp)  # stamps are exact; receive times need it
+                monotonic=not self.by_stamp,  # stamps are exact; receive times need it
+                # lockstep: the per-step topics bound what can still come (a late repair waits)
+                watermark_topics=STEP_TOPICS if self.by_stamp else ())
             #: per topic: does the message start with its stamp (:func:`bagcore.stamped_type`)
             self._stamped = {t: bagcore.stamped_type(m) for t, m in topics.items()}
             self._sim_now = 0  # newest stamp seen: the log time of unstamped types
