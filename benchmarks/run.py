@@ -30,7 +30,14 @@ def _load(path: Path):
 def main(argv: list[str]) -> int:
     wanted = set(argv)
     RESULTS.mkdir(exist_ok=True)
-    everything: dict[str, object] = {
+    # a run of some benchmarks keeps the others' figures from earlier runs in all.json
+    everything: dict[str, object] = {}
+    if wanted and (RESULTS / 'all.json').is_file():
+        try:
+            everything = dict(json.loads((RESULTS / 'all.json').read_text()))
+        except (OSError, ValueError):
+            everything = {}
+    everything |= {
         'machine': {'python': platform.python_version(), 'platform': platform.platform(),
                     'cpus': __import__('os').cpu_count()},
         'started': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
