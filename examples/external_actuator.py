@@ -176,7 +176,8 @@ class ExternalActuator(Node):
         k = self.step_of(msg.header.stamp.sec, msg.header.stamp.nanosec)
         command = list(msg.effort)
         if (k is None or tuple(msg.name) != JACK_NAMES or len(command) != len(JACK_NAMES)
-                or not all(math.isfinite(c) for c in command) or k > self.newest_state + MAX_LEAD):
+                or not all(math.isfinite(c) for c in command)
+                or k > max(self.newest_state, self.last_answered) + MAX_LEAD):
             self.counts['refused_commands'] += 1
             return
         if not self.enabled:

@@ -490,3 +490,19 @@ def test_conformance_sorts_realtime_answers_into_superseded_lost_and_out_of_orde
     assert classify_realtime_answers([], 0, 2) == (0, [0, 1, 2], [])
     with pytest.raises(ConformanceError, match=r'max_superseded must be a share in 0..1, got 1.5'):
         ConformanceConfig(driver=['x'], out='.', max_superseded=1.5)
+
+
+def test_commands_ahead_of_stalled_states_are_answered_a_far_future_stamp_is_refused():
+    """A command may overtake its state; under load the states lagged > 100 steps behind answered commands."""
+    codec = JointStateCodec(layout.JACK_NAMES, ('effort',))
+    core = ActuatorCore(_jack(), timeout=2.0)
+    core.on_state(0, now=0.0)
+    for k in range(200):   # the states stall at 0; each command is answered on arrival
+        answers = core.command_message(codec.encode(k * 1_000_000, effort=np.full(4, 1e3)), now=0.001 * k)
+        assert [a for a, _ in answers] == [k], k
+    assert core.refusals.total == 0 and core.newest_state == 0 and core.last_answered == 199
+    # 101 past both the newest state and the last answer: refused, named
+    assert core.command_message(codec.encode(300 * 1_000_000, effort=np.ones(4)), now=0.3) == []
+    assert core.refusals.counts['future stamp'] == 1
+    assert core.refusals.take_log()[-1].endswith('more than 100 steps past the newest state 0 and the last '
+                                                 'answered step 199')

@@ -33,8 +33,8 @@ class ActuatorCore:
     Input checks (:meth:`state_message`, :meth:`command_message`): a
     message of another layout, a non-finite command, a stamp that is
     negative, off the step grid, a repeat or older than the newest state
-    (stale), or a command stamped more than ``max_lead`` steps past the
-    newest state (future), is refused: counted per kind in
+    (stale), or a command stamped more than ``max_lead`` steps past both the
+    newest state and the last answered step (future), is refused: counted per kind in
     :attr:`refusals`, the first of each kind queued for the log. A command
     beyond the jack's force limit is applied through the jack model, which
     clamps the force, and counted (``clamped_commands``; logged once).
@@ -69,7 +69,7 @@ class ActuatorCore:
         timeout: watchdog timeout, wall s (> 0).
         dt: step, s (default ``jack.dt``).
         enabled: start enabled (simulation default) or disabled (hardware default).
-        max_lead: steps a command may be ahead of the newest state seen.
+        max_lead: steps a command may be ahead of the newest state seen and the last answer.
         state_timeout: wall s without a state before :meth:`poll` reports the
             plant silent (``input_events``).
 
@@ -142,9 +142,14 @@ class ActuatorCore:
         if not math.isfinite(largest):
             self.refusals.refuse('non-finite command', f'stamped step {k}: {command.tolist()}')
             return []
-        if k > self.newest_state + self.max_lead:
+        # ahead of the newest state *and* of the newest answer: a command may overtake its
+        # state (it is answered then), and under load DDS held the states back for more
+        # than 100 steps while the commands, each answered, kept coming (seen beside a hog)
+        ref = max(self.newest_state, self.last_answered)
+        if k > ref + self.max_lead:
             self.refusals.refuse('future stamp', f'command stamped step {k}, more than '
-                                 f'{self.max_lead} steps past the newest state {self.newest_state}')
+                                 f'{self.max_lead} steps past the newest state {self.newest_state} '
+                                 f'and the last answered step {self.last_answered}')
             return []
         if not self.enabled:
             self.refusals.refuse('disabled', f'command stamped step {k} while the jacks are '
