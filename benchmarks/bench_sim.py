@@ -56,8 +56,8 @@ def run() -> dict:
     from tankcar_sim.vehicle.model import build_model
     from tankcar_sim.montecarlo.study import QUANTITIES
     from tankcar_sim.simulation.scenario import paper_scenario
-    from tankcar_sim.simulation.simulate import (TrackBatch, _blas_threads, auto_chunk, excitation_w, simulate,
-                                      simulate_batch)
+    from tankcar_ros.blas import blas_threads
+    from tankcar_sim.simulation.simulate import TrackBatch, auto_chunk, excitation_w, simulate, simulate_batch
 
     # the linear tread contact: these are the linear engine's figures (bench_contact.py has the
     # nonlinear contact's cost against them)
@@ -95,7 +95,7 @@ def run() -> dict:
     def track_only(realizations):
         tb = TrackBatch.from_scenario(sc, realizations)
         chunk = auto_chunk(len(tb))
-        with _blas_threads(1):
+        with blas_threads(1):
             for k0 in range(0, sc.n_steps + 1, chunk):
                 tb.sample(min(chunk, sc.n_steps + 1 - k0), sc.dt, k0 * sc.dt)
 

@@ -131,7 +131,8 @@ def test_inplace_gemm_updates_the_buffer():
 
 
 def test_blas_threads_limited_during_the_batch_and_restored(plant):
-    controls = sim._openblas_controls()
+    from tankcar_ros.blas import openblas_controls
+    controls = openblas_controls()
     assert controls  # numpy's and SciPy's OpenBLAS in this environment
     before = [get() for get, _ in controls]
     seen: list[list[int]] = []

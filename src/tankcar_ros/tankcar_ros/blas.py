@@ -12,7 +12,7 @@ OpenBLAS on one thread unless the user set ``OPENBLAS_NUM_THREADS``.
 
 Found the way ``threadpoolctl`` does it, reduced to what is needed here: the
 shared objects named ``*openblas*`` in ``/proc/self/maps`` and their
-``[scipy_]openblas_{get,set}_num_threads[64_]`` symbols; no numpy import.
+``[scipy_]openblas_{get,set}_num_threads[64_]`` symbols.
 """
 from __future__ import annotations
 
@@ -68,6 +68,15 @@ def openblas_controls() -> list[tuple[Any, Any]]:
     return controls
 
 
+def _set_threads(n: int) -> list[int]:
+    """Set every OpenBLAS loaded to ``n`` threads; return the previous counts (in control order)."""
+    controls = openblas_controls()
+    saved = [get() for get, _ in controls]
+    for _, put in controls:
+        put(int(n))
+    return saved
+
+
 @contextmanager
 def blas_threads(n: int | None) -> Iterator[None]:
     """Limit OpenBLAS to ``n`` threads inside the block (``None``: leave as is).
@@ -75,9 +84,7 @@ def blas_threads(n: int | None) -> Iterator[None]:
     Process-wide while active (BLAS has no per-thread setting); restored after.
     """
     controls = openblas_controls() if n is not None else []
-    saved = [get() for get, _ in controls]
-    for _, put in controls:
-        put(int(n))
+    saved = _set_threads(n) if controls else []
     try:
         yield
     finally:
@@ -87,6 +94,8 @@ def blas_threads(n: int | None) -> Iterator[None]:
 
 def limit_blas_threads(n: int = 1, environ: dict[str, str] | None = None) -> list[int] | None:
     """Set OpenBLAS to ``n`` threads for the rest of the process, unless the user chose a number.
+
+    Loads numpy first (its OpenBLAS is the one to limit; it must be loaded to be found).
 
     Args:
         n: threads (>= 1).
@@ -104,8 +113,5 @@ def limit_blas_threads(n: int = 1, environ: dict[str, str] | None = None) -> lis
     env = os.environ if environ is None else environ
     if any(env.get(v, '').strip() for v in BLAS_THREAD_VARIABLES):
         return None
-    controls = openblas_controls()
-    saved = [get() for get, _ in controls]
-    for _, put in controls:
-        put(n)
-    return saved
+    import numpy  # noqa: F401 - loads OpenBLAS
+    return _set_threads(n)

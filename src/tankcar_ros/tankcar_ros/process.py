@@ -293,7 +293,6 @@ def run_node(make_node: Callable[[StopFlag], Any], args: Sequence[str] | None = 
         The exit code: 0, or 1 after an error (printed as one line on stderr).
     """
     apply_discovery_default()
-    import numpy  # noqa: F401 - loads OpenBLAS, so that its threads can be limited now
     from tankcar_ros.blas import limit_blas_threads
     limit_blas_threads(1)   # small products only: BLAS worker threads cost (tankcar_ros.blas)
     import rclpy

@@ -49,7 +49,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, 'func', None):
         parser.print_help()
         return 2
-    import numpy  # noqa: F401 - loads OpenBLAS, so that its threads can be limited now
     from tankcar_ros.blas import limit_blas_threads
     limit_blas_threads(1)   # the step loops' products are small: BLAS threads only cost (tankcar_ros.blas)
     try:

@@ -71,7 +71,7 @@ import numpy as np
 
 from tankcar_lqr.controllers import Controller, Passive, StaticGain
 
-from tankcar_ros.blas import blas_threads, openblas_controls
+from tankcar_ros import blas
 from tankcar_sim.vehicle import layout
 from tankcar_sim.simulation.actuator import JackActuator, JackParams
 from tankcar_sim.simulation.contact_batch import (_W_BLOCK, SubstepPrediction, _Car, _contact_outputs, _Kernel,
@@ -502,8 +502,14 @@ _CLIP_MARGIN = 1e-9
 
 _GEMM: Any = None
 
-_openblas_controls = openblas_controls   # the tests' and benchmarks' name
-_blas_threads = blas_threads
+def _output_rows(selection: OutputSelection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(C_x^T, D_u^T, C_z^T)`` of the fast engines' output map.
+
+    ``C_z^T`` puts the 44 states inside the 48-wide augmented rows (states,
+    jack forces): one product, no gather.
+    """
+    Cx_T = selection.Cx_T
+    return Cx_T, selection.Du_T, np.vstack([Cx_T, np.zeros((layout.N_JACKS, Cx_T.shape[1]))])
 
 
 def _np_gemm(alpha: float, a: np.ndarray, b: np.ndarray, beta: float, c: np.ndarray,
@@ -893,7 +899,7 @@ def simulate_batch(plant: DiscretePlant, excitations, n_steps: int,
     def start_of(w0: np.ndarray) -> np.ndarray:
         return initial_state(model, plant, w0, start)
     columns_of = _batch_sensors(cars, excitations, model, sensors, sensor_seeds)
-    with _blas_threads(blas_threads):
+    with blas.blas_threads(blas_threads):
         if method == 'exact':
             final, exact_steps = _run_exact(plant, excitations, n_steps, cars, jack_params, blocks,
                                             selection, stats, chunk, prefetch, start_of, columns_of)
@@ -1018,9 +1024,7 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
     Xp_buf = {c: np.empty((m_max + 1, n_real, nx)) for c in passive[:-1]}
     x_last = {c: np.zeros((n_real, nx)) for c in passive}
     if selection is not None:
-        Cx_T, Du_T = selection.Cx_T, selection.Du_T
-        # the 44 states inside the 48-wide augmented rows: one product, no gather
-        Cz_T = np.vstack([Cx_T, np.zeros((layout.N_JACKS, Cx_T.shape[1]))])
+        Cx_T, Du_T, Cz_T = _output_rows(selection)
     starts = list(range(0, n_samples, chunk))
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))
@@ -1160,8 +1164,7 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     last = {car.name: np.zeros((n_real, width[car.name])) for car in models}
     kernels: dict[tuple[str, ...], _Kernel] = {}
     if selection is not None:
-        Cx_T, Du_T = selection.Cx_T, selection.Du_T
-        Cz_T = np.vstack([Cx_T, np.zeros((nu, Cx_T.shape[1]))])
+        Cx_T, Du_T, Cz_T = _output_rows(selection)
     starts = list(range(0, n_samples, chunk))
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))

@@ -360,19 +360,12 @@ class WheelRailContact:
         """
         part = self._rw @ w
         part += self._r0
-        return advance_column(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(held),
-                              self._sub_ad(sub), self._sub_nd(sub), self._rx, part, self._mu_transfer,
-                              self.flange, self.saturation, self.substeps)
-
-    def _sub_ad(self, sub) -> np.ndarray:
         cache = self._sub_cache
         if cache is None or cache[0] is not sub:
             cache = self._sub_cache = (sub, np.ascontiguousarray(sub.Ad), np.ascontiguousarray(sub.Nd))
-        return cache[1]
-
-    def _sub_nd(self, sub) -> np.ndarray:
-        self._sub_ad(sub)
-        return self._sub_cache[2]
+        return advance_column(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(held),
+                              cache[1], cache[2], self._rx, part, self._mu_transfer,
+                              self.flange, self.saturation, self.substeps)
 
     def evaluate(self, x, w) -> ContactState:
         """All contact quantities (:class:`ContactState`) at ``(x, w)`` (same shapes as :meth:`force`)."""
