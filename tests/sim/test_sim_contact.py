@@ -107,23 +107,28 @@ def test_initial_state_choices():
         initial_state(model, plant, w0, 'moving')
 
 
-def test_substeps_converge_on_the_paper_track():
+@pytest.mark.parametrize('preset', [None, 'y25'])
+def test_substeps_converge_on_the_paper_track(preset):
     """Peaks (flange forces, Y/Q, rail-relative lateral) change < 1 % from N to 2N sub-steps.
 
-    6 s of the paper run (tangent track with class-3 irregularities): the wheelsets reach the
-    flange several times (the stiffest part of the term, k_f on m_w: 19 Hz).
+    N is each preset's own ``contact_substeps`` (paper 1, y25 2). 6 s of the paper run (tangent
+    track with class-3 irregularities): the wheelsets reach the flange several times (the
+    stiffest part of the term, k_f on m_w: 19 Hz).
     """
-    from tankcar_sim.vehicle.contact import DEFAULT_SUBSTEPS
-    sc = _scenario(6.0)
+    from tankcar_sim.vehicle.params import preset_path
+    sc = paper_scenario(duration=6.0, overrides={'contact': 'nonlinear'},
+                        params_path=None if preset is None else preset_path(preset))
     model = build_model(sc.params, sc.speed)
+    n1 = vehicle_plant(model, sc.dt).nonlinear.substeps
+    assert n1 == int(sc.params.contact_substeps) == (1 if preset is None else 2)
     names = ([f'{w}_flange_force' for w in WHEELS] + [f'{w}_YQ' for w in WHEELS]
              + [f'wheelset{j}_lateral_rail' for j in range(1, 5)])
     peaks = {}
-    for s in (DEFAULT_SUBSTEPS, 2 * DEFAULT_SUBSTEPS):
+    for s in (n1, 2 * n1):
         plant = discretize(model, sc.dt, nonlinear=WheelRailContact(model, substeps=s))
         traj = run_scenario(sc, 'passive', model=model, plant=plant)
         peaks[s] = np.array([np.max(np.abs(traj.get(n))) for n in names])
-    n, n2 = peaks[DEFAULT_SUBSTEPS], peaks[2 * DEFAULT_SUBSTEPS]
+    n, n2 = peaks[n1], peaks[2 * n1]
     assert np.max(n[:8]) > 5e3                      # the comparison is not vacuous: flange contact
     rel = np.abs(n - n2) / np.maximum(np.abs(n2), 1e-12)
     assert np.all(rel[n2 > 0] < 0.01), dict(zip(names, rel))

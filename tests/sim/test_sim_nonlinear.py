@@ -1,12 +1,12 @@
-"""The nonlinear plant term: exponential-Euler sub-steps against closed form and solve_ivp.
+"""The nonlinear plant term: ETD2RK sub-steps against closed form and solve_ivp.
 
 The mechanism (``discrete.step`` on a plant with a ``NonlinearTerm``) is
 checked on a 1-DOF oscillator, where closed forms exist, and on the tank
 car with a toy cubic lateral spring on wheelset 1, against SciPy's
-``solve_ivp`` with the same zero-order hold of the inputs. Exponential
-Euler (Hochbruck & Ostermann, Acta Numerica 19 (2010), Sec. 2.1) is exact
-for a constant term and first order in the sub-step for a smooth one:
-doubling the sub-steps halves the error.
+``solve_ivp`` with the same zero-order hold of the inputs. ETD2RK (Cox &
+Matthews, J. Comput. Phys. 176 (2002), Eq. 22; Hochbruck & Ostermann, Acta
+Numerica 19 (2010), Sec. 2.3) is exact for a constant term and second order
+in the sub-step for a smooth one: doubling the sub-steps quarters the error.
 """
 from __future__ import annotations
 
@@ -95,14 +95,14 @@ def _free_error(plant: Plant, exact_transition: np.ndarray, n: int, x0: np.ndarr
     return err / scale
 
 
-def test_linear_term_converges_first_order_to_the_matrix_exponential():
+def test_linear_term_converges_second_order_to_the_matrix_exponential():
     # f = -k q added to k q: exact motion expm((A + N k [1 0]) dt)^n (closed form).
     dt, k_extra, n = 0.01, 30.0, 100
     exact = expm((A1 - N1 @ np.array([[k_extra, 0.0]])) * dt)
     x0 = np.array([0.01, 0.0])
     errs = [_free_error(_oscillator(LinearSpring(N1, s, k_extra), dt), exact, n, x0) for s in (2, 4, 8, 16, 32)]
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
-    assert np.all((ratios > 1.8) & (ratios < 2.2)), ratios    # first order: error ~ h
+    assert np.all((ratios > 3.8) & (ratios < 4.2)), ratios    # second order: error ~ h^2
     assert errs[-1] < 2e-3
 
 
@@ -120,7 +120,7 @@ def _reference(A, B, G, N, term, x0, u, W, dt):
     return np.array(xs)
 
 
-def test_cubic_oscillator_converges_first_order_to_solve_ivp():
+def test_cubic_oscillator_converges_second_order_to_solve_ivp():
     dt, k3 = 0.01, 2e4             # k3 q^3 = k q at q = 0.05: as strong as the linear spring
     t = np.arange(150) * dt
     W = (20.0 * np.sin(7.0 * t))[:, None]
@@ -137,7 +137,7 @@ def test_cubic_oscillator_converges_first_order_to_solve_ivp():
             worst = max(worst, float(np.abs(x[0] - ref[k + 1, 0])))
         errs.append(worst)
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
-    assert np.all((ratios > 1.7) & (ratios < 2.3)), (errs, ratios)
+    assert np.all((ratios > 3.6) & (ratios < 4.4)), (errs, ratios)
     assert errs[-1] < 1e-2 * np.abs(ref[:, 0]).max()   # 32 sub-steps: within 1 % of the amplitude
 
 
@@ -160,7 +160,7 @@ def _wheelset_cubic(model, substeps: int, k3: float) -> CubicSpring:
 def test_tank_car_cubic_spring_converges_to_solve_ivp(model):
     # Wheelset 1 released from 5 mm off the centreline on a track with a 2 mm
     # alignment step, against a cubic spring of 1e11 N/m^3 (12.5 kN at 5 mm):
-    # first-order convergence to the ODE solution.
+    # second-order convergence to the ODE solution.
     dt, n = 1e-3, 60
     k3 = 1e11
     W = np.zeros((n, layout.N_DISTURBANCES))
@@ -188,7 +188,7 @@ def test_tank_car_cubic_spring_converges_to_solve_ivp(model):
             worst = max(worst, float(np.abs(x - ref[k + 1]).max() / np.abs(ref).max()))
         errs.append(worst)
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
-    assert np.all((ratios > 1.7) & (ratios < 2.3)), (errs, ratios)
+    assert np.all((ratios > 3.6) & (ratios < 4.4)), (errs, ratios)
 
 
 def test_nonlinear_step_is_vectorised_over_columns(model):

@@ -193,6 +193,19 @@ parameters:
       Johnson-Vermeulen law, friction mu and the instantaneous wheel load) as
       a correction to the linear creep forces (tankcar_sim.vehicle.contact,
       docs/model.md Sec. 14); 'linear' is the paper's model exactly.
+  contact_substeps:
+    value: 1
+    unit: '-'
+    kind: count
+    provenance: assumption
+    reason: >-
+      Sub-steps of the 1 ms plant step for the nonlinear contact (second-order
+      exponential Runge-Kutta ETD2RK, Cox & Matthews 2002; docs/model.md Sec. 14):
+      on the paper run (68 s, passive, seed 0) the peaks of the flange forces,
+      Y/Q and rail-relative lateral displacements change 0.14 % from 1 to 2
+      sub-steps (0.06 % from 2 to 4), below the 1 % of the convergence study
+      (tests/sim/test_sim_contact.py), so one sub-step per 1 ms step.
+      Unused with contact: linear.
   flange_stiffness:
     value: 1.823e7
     unit: N/m

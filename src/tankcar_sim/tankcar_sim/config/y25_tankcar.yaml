@@ -471,6 +471,20 @@ parameters:
       Johnson-Vermeulen law, friction mu and the instantaneous wheel load) as
       a correction to the linear creep forces (tankcar_sim.vehicle.contact,
       docs/model.md Sec. 14); 'linear' is the paper's model exactly.
+  contact_substeps:
+    value: 2
+    unit: '-'
+    kind: count
+    provenance: assumption
+    reason: >-
+      Sub-steps of the 1 ms plant step for the nonlinear contact (second-order
+      exponential Runge-Kutta ETD2RK, Cox & Matthews 2002; docs/model.md Sec. 14):
+      with the stiffer Kalker creep (f11 4.5 times the paper's) and centre
+      pivot the flange-force peaks of the paper run (68 s, passive, seed 0)
+      change 2.0 % from 1 to 2 sub-steps but 0.56 % from 2 to 4, so two
+      sub-steps per 1 ms step pass the 1 % of the convergence study
+      (tests/sim/test_sim_contact.py).
+      Unused with contact: linear.
   flange_stiffness:
     value: 1.823e7
     unit: N/m

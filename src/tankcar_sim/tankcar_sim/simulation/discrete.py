@@ -19,15 +19,21 @@ A :class:`Plant` may carry a :class:`NonlinearTerm` ``N f(x, w)`` (e.g. a
 nonlinear wheel-rail force): the model is then
 ``x_dot = A x + B u + G w + N f(x, w)`` and :attr:`Plant.is_linear` is False,
 so the linear-only fast paths (closed-loop matrix, superposition) refuse it.
-Its step is ``s = substeps`` sub-steps of ``h = dt / s``, each an exact ZOH
-of the linear part with ``f`` held over the sub-step (exponential Euler,
-Hochbruck & Ostermann, Acta Numerica 19 (2010) 209-286, Sec. 2.1; first
-order in ``h`` for a smooth ``f``, exact for a constant one):
+Its step is ``s = substeps`` sub-steps of ``h = dt / s``, each the
+second-order exponential Runge-Kutta step ETD2RK (Cox & Matthews, J. Comput.
+Phys. 176 (2002) 430-455, Eqs. (20)-(22); Hochbruck & Ostermann, Acta
+Numerica 19 (2010) 209-286, Sec. 2.3): the linear part is solved exactly,
+``f`` is taken at the start and at an exponential-Euler predictor ``a`` and
+interpolated linearly over the sub-step,
 
 .. math::
 
-    x \leftarrow A_{d,h} x + B_{d,h} u_k + G_{d,h} w_k + N_{d,h} f(x, w_k),\qquad
-    [B_{d,h}\;G_{d,h}\;N_{d,h}] = \int_0^h e^{A s} ds\,[B\;G\;N].
+    a &= A_{d,h} x + B_{d,h} u_k + G_{d,h} w_k + N_{d,h} f(x, w_k),\\
+    x &\leftarrow a + N_{2,h} \bigl(f(a, w_k) - f(x, w_k)\bigr),\\
+    [B_{d,h}\;G_{d,h}\;N_{d,h}] &= \int_0^h e^{A s} ds\,[B\;G\;N],\qquad
+    N_{2,h} = \frac1h \int_0^h e^{A (h - s)} s\, ds\, N
+
+(second order in ``h`` for a smooth ``f``, exact for a constant one).
 
 :func:`step` is the single step function used by the offline simulation,
 the batch engine, the contribution analysis and the plant node (through
@@ -46,7 +52,7 @@ from tankcar_lqr.design import zoh
 
 from tankcar_sim.vehicle import layout
 __all__ = ['DiscreteError', 'NonlinearTerm', 'SubstepMatrices', 'Plant', 'DiscretePlant', 'discretize',
-           'discretize_matrices', 'step', 'zoh_matrices', 'term_name']
+           'discretize_matrices', 'ramp_input_matrix', 'step', 'zoh_matrices', 'term_name']
 
 
 class DiscreteError(ValueError):
@@ -94,6 +100,8 @@ class SubstepMatrices:
         Ad: (n, n) ``exp(A h)``.
         Bd, Gd, Nd: (n, 4), (n, 48), (n, m) ``int_0^h exp(A s) ds [B G N]``.
         h: sub-step, s.
+        Nd2: (n, m) ``(1/h) int_0^h exp(A (h - s)) s ds N`` (``h phi_2(A h) N``), the
+            weight of the force's change over the sub-step (ETD2RK, module doc).
     """
 
     Ad: np.ndarray
@@ -101,6 +109,7 @@ class SubstepMatrices:
     Gd: np.ndarray
     Nd: np.ndarray
     h: float
+    Nd2: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -184,6 +193,44 @@ def zoh_matrices(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, n
     return np.asarray(Ad, dtype=float), np.asarray(Bd, dtype=float)
 
 
+def ramp_input_matrix(A: np.ndarray, N: np.ndarray, h: float) -> np.ndarray:
+    r"""Return ``N_2 = (1/h) int_0^h e^{A (h - s)} s ds N``: the step's response to a ramp input.
+
+    The state after ``h`` of ``x_dot = A x + N v(s)`` from ``x = 0`` with the
+    ramp ``v(s) = (s / h) dv`` is ``N_2 dv`` (``N_2 = h phi_2(A h) N``,
+    ``phi_2(0) = 1/2``). Computed exactly from the matrix exponential of the
+    augmented system ``x_dot = A x + N v, v_dot = c, c_dot = 0``:
+
+    .. math:: \exp\left(\begin{bmatrix} A & N & 0 \\ 0 & 0 & I \\ 0 & 0 & 0\end{bmatrix} h\right)
+              = \begin{bmatrix} e^{A h} & \cdot & h N_2 \\ 0 & I & h I \\ 0 & 0 & I \end{bmatrix}.
+
+    Args:
+        A: (n, n) continuous state matrix.
+        N: (n, m) input matrix.
+        h: step, s (finite, > 0).
+
+    Returns:
+        ``N_2`` (n, m).
+
+    Raises:
+        DiscreteError: invalid ``h`` or shapes.
+    """
+    from scipy.linalg import expm
+    _check_dt(h)
+    A = np.asarray(A, dtype=float)
+    N = np.asarray(N, dtype=float)
+    n = A.shape[0]
+    if A.ndim != 2 or A.shape != (n, n) or N.ndim != 2 or N.shape[0] != n:
+        raise DiscreteError(f'ramp input matrix needs A (n, n) and N (n, m); got A {A.shape}, N {N.shape}')
+    m = N.shape[1]
+    M = np.zeros((n + 2 * m, n + 2 * m))
+    M[:n, :n] = A
+    M[:n, n:n + m] = N
+    M[n:n + m, n + m:] = np.eye(m)
+    E = expm(M * float(h))
+    return E[:n, n + m:] / float(h)
+
+
 def discretize_matrices(A: np.ndarray, B: np.ndarray, G: np.ndarray, dt: float,
                         nonlinear: NonlinearTerm | None = None,
                         state_names: tuple[str, ...] | None = None,
@@ -222,7 +269,8 @@ def discretize_matrices(A: np.ndarray, B: np.ndarray, G: np.ndarray, dt: float,
         p = G.shape[1]
         substep = SubstepMatrices(
             Ad=np.ascontiguousarray(Ad_h), Bd=np.ascontiguousarray(BGN[:, :m]),
-            Gd=np.ascontiguousarray(BGN[:, m:m + p]), Nd=np.ascontiguousarray(BGN[:, m + p:]), h=h)
+            Gd=np.ascontiguousarray(BGN[:, m:m + p]), Nd=np.ascontiguousarray(BGN[:, m + p:]), h=h,
+            Nd2=np.ascontiguousarray(ramp_input_matrix(A, N, h)))
     # contiguous copies: the per-step matmuls then read memory linearly.
     return Plant(
         Ad=np.ascontiguousarray(Ad), Bd=np.ascontiguousarray(BGd[:, :m]),
@@ -266,8 +314,8 @@ def step(plant: Plant, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarra
     r"""Advance the plant one step with ``u`` and ``w`` held over it.
 
     Linear plant: :math:`x_{k+1} = A_d x_k + B_d u_k + G_d w_k` (fixed
-    arithmetic). Nonlinear plant: ``substeps`` exponential-Euler sub-steps
-    (module doc).
+    arithmetic). Nonlinear plant: ``substeps`` ETD2RK sub-steps (module doc),
+    two force evaluations each.
 
     Args:
         plant: the discrete plant.
@@ -298,12 +346,18 @@ def step(plant: Plant, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarra
         return column(sub, x, held, w)   # the same sub-steps, compiled (NonlinearTerm)
     want = (sub.Nd.shape[1],) + x.shape[1:]
     for _ in range(term.substeps):
-        f = np.asarray(term.force(x, w), dtype=float)
-        if f.shape != want:
-            raise DiscreteError(f'nonlinear term {term_name(term)!r} returned a force of '
-                                f'shape {f.shape}, expected {want}')
-        x = sub.Ad @ x + held + sub.Nd @ f
+        f = _force(term, x, w, want)
+        a = sub.Ad @ x + held + sub.Nd @ f        # exponential Euler: the predictor
+        x = a + sub.Nd2 @ (_force(term, a, w, want) - f)
     return x
+
+
+def _force(term: NonlinearTerm, x: np.ndarray, w: np.ndarray, want: tuple[int, ...]) -> np.ndarray:
+    f = np.asarray(term.force(x, w), dtype=float)
+    if f.shape != want:
+        raise DiscreteError(f'nonlinear term {term_name(term)!r} returned a force of '
+                            f'shape {f.shape}, expected {want}')
+    return f
 
 
 def _check_substeps(term: Any) -> int:

@@ -74,9 +74,10 @@ __all__ = ['ContactError', 'CONTACT_MODELS', 'DEFAULT_SUBSTEPS', 'FORCE_NAMES', 
 #: The choices of the vehicle parameter ``contact``.
 CONTACT_MODELS: tuple[str, ...] = CHOICE_PARAMS['contact']
 
-#: Sub-steps of the 1 ms plant step for the contact term (tests/model/test_contact.py
-#: measures the convergence of the peaks from N to 2N sub-steps).
-DEFAULT_SUBSTEPS = 4
+#: Sub-steps of the 1 ms plant step for a term built without a vehicle's ``contact_substeps``
+#: (the presets set their own: tests/sim/test_sim_contact.py measures the convergence of the
+#: peaks from N to 2N sub-steps per preset).
+DEFAULT_SUBSTEPS = 1
 
 _J = tuple(range(1, layout.N_WHEELSETS + 1))
 #: The wheels, in the order of the per-wheel arrays: all left wheels (wheelsets 1-4), then all right.
@@ -278,7 +279,7 @@ class WheelRailContact:
         self._w_part: np.ndarray | None = None
         # the flange's share of the friction limit: the per-wheel part is compiled (contact_kernel)
         self._mu_transfer = self.mu * self.transfer
-        self._sub_cache: tuple | None = None   # (sub-step matrices, their C-ordered Ad, Nd)
+        self._sub_cache: tuple | None = None   # (sub-step matrices, their C-ordered Ad, Nd, Nd2)
 
     @property
     def is_zero(self) -> bool:
@@ -351,8 +352,8 @@ class WheelRailContact:
         """Return one plant step of one column (the sub-step loop of :func:`~tankcar_sim.simulation.discrete.step`).
 
         Compiled (:func:`~tankcar_sim.vehicle.contact_kernel.advance_column`):
-        the plant node's step in realtime, 4 sub-steps of a 44-state product
-        and the force, costs a few microseconds instead of ~100 as numpy calls.
+        the plant node's step in realtime, the sub-steps' 44-state products
+        and two forces each, costs a few microseconds instead of ~100 as numpy calls.
 
         Args:
             sub: the plant's :class:`~tankcar_sim.simulation.discrete.SubstepMatrices`.
@@ -362,9 +363,10 @@ class WheelRailContact:
         part += self._r0
         cache = self._sub_cache
         if cache is None or cache[0] is not sub:
-            cache = self._sub_cache = (sub, np.ascontiguousarray(sub.Ad), np.ascontiguousarray(sub.Nd))
+            cache = self._sub_cache = (sub, np.ascontiguousarray(sub.Ad), np.ascontiguousarray(sub.Nd),
+                                       np.ascontiguousarray(sub.Nd2))
         return advance_column(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(held),
-                              cache[1], cache[2], self._rx, part, self._mu_transfer,
+                              cache[1], cache[2], cache[3], self._rx, part, self._mu_transfer,
                               self.flange, self.saturation, self.substeps)
 
     def evaluate(self, x, w) -> ContactState:
@@ -438,7 +440,8 @@ def contact_term(model, substeps: int | None = None) -> WheelRailContact | None:
 
     Args:
         model: the tank-car model.
-        substeps: sub-steps (default :data:`DEFAULT_SUBSTEPS`).
+        substeps: sub-steps (default: the vehicle's ``contact_substeps``, else
+            :data:`DEFAULT_SUBSTEPS`).
 
     Returns:
         ``None`` for ``contact: linear`` (the plant is then linear), else the
@@ -452,7 +455,9 @@ def contact_term(model, substeps: int | None = None) -> WheelRailContact | None:
         raise ContactError(f'unknown contact model {kind!r}; choose from {", ".join(CONTACT_MODELS)}')
     if kind == 'linear':
         return None
-    return WheelRailContact(model, DEFAULT_SUBSTEPS if substeps is None else substeps)
+    if substeps is None:
+        substeps = int(getattr(model.params, 'contact_substeps', DEFAULT_SUBSTEPS))
+    return WheelRailContact(model, substeps)
 
 
 def _affine_rows(model) -> tuple[np.ndarray, np.ndarray]:

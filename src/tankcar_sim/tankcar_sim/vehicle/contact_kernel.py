@@ -48,6 +48,12 @@ _N8 = 2 * _N    # wheels: left 1-4, then right 1-4
 def wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1):  # pragma: no cover - compiled
     """Write the contact forces of the quantities ``z`` (module doc).
 
+    Each wheel's law runs along the columns in the innermost loop, with the
+    branches as selects (both sides computed, the same value chosen), so the
+    compiler can vectorise it; per element the operations are the same IEEE
+    operations in the same order as the scalar law, so the result does not
+    depend on the batch width.
+
     Args:
         z: (48, c) C-contiguous affine quantities, blocks of 8 wheels.
         mu_transfer: ``mu r_0 / (2 a)``, the friction limit's share of a flange force.
@@ -60,43 +66,41 @@ def wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1):  # prag
     cols = z.shape[1]
     third = 1.0 / 3.0
     ninth3 = 1.0 / 27.0
-    for c in range(cols):
-        for i in range(_N8):
-            p = 0.0
-            if flange and z[i, c] > 0.0:
-                s = z[_N8 + i, c]
-                p = s if (s > 0.0 or s != s) else 0.0
-            parts[2 * _N8 + i, c] = p
-        for i in range(_N8):
-            if saturation:
-                j = i % _N
-                pl = parts[2 * _N8 + j, c]
-                pr = parts[2 * _N8 + _N + j, c]
-                # left wheel gains mu r0/(2a) (P_L - P_R), the right one the opposite
-                if i < _N:
-                    shift = mu_transfer * pl - mu_transfer * pr
-                else:
-                    shift = mu_transfer * pr - mu_transfer * pl
-                lim = z[5 * _N8 + i, c] + shift
-                if not lim > 0.0:
-                    lim = 0.0 if lim <= 0.0 else lim      # NaN stays NaN
-                a = z[2 * _N8 + i, c]
-                b = z[3 * _N8 + i, c]
-                f_lin = np.sqrt(a * a + b * b)
-                # max(., TINY) as numpy's: NaN propagates
-                v = f_lin / (lim if (lim > TINY or lim != lim) else TINY)
-                if v < 3.0:
-                    e = v * (v * ninth3 - third)
-                else:
-                    e = lim / (f_lin if (f_lin > TINY or f_lin != f_lin) else TINY) - 1.0
-                e1[i, c] = e
-                parts[i, c] = e * b
-                parts[_N8 + i, c] = e * z[4 * _N8 + i, c]
-            else:
+    for i in range(_N8):
+        if not flange:
+            for c in range(cols):
+                parts[2 * _N8 + i, c] = 0.0
+            continue
+        for c in range(cols):
+            s = z[_N8 + i, c]
+            p = s if not s <= 0.0 else 0.0      # max(0, .) as numpy's: NaN propagates
+            parts[2 * _N8 + i, c] = p if z[i, c] > 0.0 else 0.0
+    for i in range(_N8):
+        if not saturation:
+            for c in range(cols):
                 e1[i, c] = 0.0
                 parts[i, c] = 0.0
                 parts[_N8 + i, c] = 0.0
-        for j in range(_N):
+            continue
+        # the left wheel gains mu r0/(2a) (P_L - P_R), the right one the opposite
+        own = 2 * _N8 + i
+        other = own + _N if i < _N else own - _N
+        for c in range(cols):
+            lim = z[5 * _N8 + i, c] + (mu_transfer * parts[own, c] - mu_transfer * parts[other, c])
+            lim = 0.0 if lim <= 0.0 else lim      # NaN stays NaN
+            a = z[2 * _N8 + i, c]
+            b = z[3 * _N8 + i, c]
+            f_lin = np.sqrt(a * a + b * b)
+            # max(., TINY) as numpy's: NaN propagates
+            v = f_lin / (lim if not lim <= TINY else TINY)
+            e_slip = v * (v * ninth3 - third)
+            e_full = lim / (f_lin if not f_lin <= TINY else TINY) - 1.0
+            e = e_slip if v < 3.0 else e_full
+            e1[i, c] = e
+            parts[i, c] = e * b
+            parts[_N8 + i, c] = e * z[4 * _N8 + i, c]
+    for j in range(_N):
+        for c in range(cols):
             f[j, c] = ((parts[j, c] + parts[_N + j, c]) - parts[2 * _N8 + j, c]) + parts[2 * _N8 + _N + j, c]
             f[_N + j, c] = parts[_N8 + j, c] + parts[_N8 + _N + j, c]
 
@@ -113,11 +117,23 @@ def combine_forces(parts: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def advance_column(x, held, sub_ad, sub_nd, rx, w_part, mu_transfer, flange, saturation,
-                   substeps):  # pragma: no cover - compiled
-    r"""Return one plant step of one column: ``substeps`` exponential-Euler sub-steps with the contact.
+def _quantities(rx, cur, w_part, z):  # pragma: no cover - compiled
+    """Write ``z = R_x x + (R_w w + r_0)`` (products summed in index order)."""
+    for r in range(rx.shape[0]):
+        acc = 0.0
+        for k in range(cur.shape[0]):
+            acc += rx[r, k] * cur[k]
+        z[r, 0] = acc + w_part[r]
 
-    .. math:: x \leftarrow A_{d,h} x + (B_{d,h} u + G_{d,h} w) + N_{d,h} f(x, w)
+
+@njit(cache=True, nogil=True)
+def advance_column(x, held, sub_ad, sub_nd, sub_nd2, rx, w_part, mu_transfer, flange, saturation,
+                   substeps):  # pragma: no cover - compiled
+    r"""Return one plant step of one column: ``substeps`` ETD2RK sub-steps with the contact.
+
+    .. math::
+        a = A_{d,h} x + (B_{d,h} u + G_{d,h} w) + N_{d,h} f(x, w), \qquad
+        x \leftarrow a + N_{2,h} (f(a, w) - f(x, w))
 
     the loop of :func:`tankcar_sim.simulation.discrete.step`, with the
     products as plain loops (summed in index order; BLAS may order them
@@ -126,7 +142,7 @@ def advance_column(x, held, sub_ad, sub_nd, rx, w_part, mu_transfer, flange, sat
     Args:
         x: (n,) state.
         held: (n,) ``B_{d,h} u + G_{d,h} w``, held over the step.
-        sub_ad, sub_nd: (n, n), (n, 8) the sub-step matrices.
+        sub_ad, sub_nd, sub_nd2: (n, n), (n, 8), (n, 8) the sub-step matrices.
         rx: (48, n) the quantities' state rows; ``w_part``: (48,) ``R_w w + r_0``.
         mu_transfer, flange, saturation: as :func:`wheel_rail_forces`.
         substeps: sub-steps per plant step.
@@ -136,16 +152,13 @@ def advance_column(x, held, sub_ad, sub_nd, rx, w_part, mu_transfer, flange, sat
     m = sub_nd.shape[1]
     z = np.empty((q, 1))
     f = np.empty((m, 1))
+    fa = np.empty((m, 1))
     parts = np.empty((3 * _N8, 1))
     e1 = np.empty((_N8, 1))
     cur = x.copy()
     nxt = np.empty(n)
     for _ in range(substeps):
-        for r in range(q):
-            acc = 0.0
-            for k in range(n):
-                acc += rx[r, k] * cur[k]
-            z[r, 0] = acc + w_part[r]
+        _quantities(rx, cur, w_part, z)
         wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1)
         for r in range(n):
             acc = 0.0
@@ -155,5 +168,12 @@ def advance_column(x, held, sub_ad, sub_nd, rx, w_part, mu_transfer, flange, sat
             for k in range(m):
                 nf += sub_nd[r, k] * f[k, 0]
             nxt[r] = (acc + held[r]) + nf
+        _quantities(rx, nxt, w_part, z)
+        wheel_rail_forces(z, mu_transfer, flange, saturation, fa, parts, e1)
+        for r in range(n):
+            nf = 0.0
+            for k in range(m):
+                nf += sub_nd2[r, k] * (fa[k, 0] - f[k, 0])
+            nxt[r] += nf
         cur, nxt = nxt, cur
     return cur

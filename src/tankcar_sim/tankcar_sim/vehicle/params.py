@@ -72,6 +72,7 @@ _KINDS: dict[str, tuple[Any, str]] = {
     'switch': (lambda v: v in (0.0, 1.0), 'must be 0 or 1'),
     'modulus': (lambda v: v > 0.0, 'must be > 0'),
     'poisson': (lambda v: 0.0 <= v <= 0.5, 'must be in [0, 0.5]'),
+    'count': (lambda v: v >= 1.0 and float(v).is_integer(), 'must be an integer >= 1'),
 }
 #: Parameters whose value is a word from the entry's ``choices`` (kind ``choice``), not a number.
 CHOICE_PARAMS: dict[str, tuple[str, ...]] = {'contact': ('linear', 'nonlinear')}
@@ -92,7 +93,9 @@ class VehicleParams:
     contact model, ``'linear'`` (the paper's linear creep on the tread, Eqs. 1-3) or
     ``'nonlinear'`` (plus flange contact, a lateral spring ``flange_stiffness`` (N/m)
     and damper ``flange_damping`` (N s/m) beyond the clearance, and creep-force
-    saturation with ``mu``; :mod:`tankcar_sim.vehicle.contact`).
+    saturation with ``mu``; :mod:`tankcar_sim.vehicle.contact`), integrated with
+    ``contact_substeps`` ETD2RK sub-steps per plant step (an integer >= 1, the
+    smallest that passes the convergence study of docs/model.md Sec. 14).
     ``creep_from_hertz`` (0/1):
     0 keeps the file's ``f11 .. f33``, 1 computes them from Hertz and Kalker
     (:mod:`tankcar_sim.vehicle.creep`) for the static wheel load with
@@ -163,6 +166,7 @@ class VehicleParams:
     flange_stiffness: float
     flange_damping: float
     contact: str
+    contact_substeps: float
     creep_from_hertz: float
     rail_head_radius: float
     youngs_modulus: float
