@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tankcar_sim.simulation.actuator import load_jack_params
-from tankcar_sim.simulation.contact_batch import SubstepPrediction, supports
+from tankcar_sim.simulation.contact_batch import ContactStepMatrices, advance_rows, supports, track_quantities
 from tankcar_sim.simulation.discrete import step
 from tankcar_sim.simulation.scenario import paper_scenario
 from tankcar_sim.simulation.simulate import TrackBatch, simulate_batch, vehicle_plant
@@ -71,24 +71,53 @@ def test_saturation_branches_are_covered(paper):
     assert np.any(st.saturation < 1.0 / 3.0 + 1e-12) and np.any(st.saturation > 0.99)
 
 
-def test_rearranged_step_is_the_substep_loop(paper):
-    """One step of the rearranged sub-steps (module doc of contact_batch) is step() to rounding."""
+def test_rearranged_step_is_the_etd2rk_step(paper):
+    """One step of the compiled rows recursion (module doc of contact_batch) is step() to rounding.
+
+    Also the recorded parts: those of the kernel at the sample (the outputs' contact corrections).
+    """
     _, model, plant = paper
-    pred = SubstepPrediction(plant)
+    pred = ContactStepMatrices(plant)
     term = plant.nonlinear
-    x, w = _quantities(model, 50, np.random.default_rng(5))
-    u = np.random.default_rng(6).normal(size=(4, 50)) * 1e4
+    R = 50
+    x, w = _quantities(model, R, np.random.default_rng(5))
+    u = np.random.default_rng(6).normal(size=(4, R)) * 1e4
+    assert np.any(term.evaluate(x, w).flange_force > 0)       # not vacuous: flange contact in some columns
     ref = step(plant, x, u, w)
-    Z = pred.Px @ x + pred.Pu @ u + pred.Pw @ w + pred.p0[:, None]
-    F = np.empty((pred.s * pred.m, 50))
-    kernel = term.column_kernel(50)
-    for j in range(pred.s):
-        zj = Z[j * pred.q:(j + 1) * pred.q]
-        if j:
-            zj += pred.L_T[j].T @ F[:j * pred.m]
-        kernel(np.ascontiguousarray(zj), F[j * pred.m:(j + 1) * pred.m])
-    x1 = plant.Ad @ x + plant.Bd @ u + plant.Gd @ w + pred.Nbig @ F
-    assert np.max(np.abs(x1 - ref)) <= 1e-12 * np.max(np.abs(ref))
+    S = np.empty((2, R, 44))
+    S[0] = x.T
+    S[1] = (plant.Bd @ u + plant.Gd @ w).T       # the engine pre-fills the inputs' part
+    U = np.empty((1, 48, R))
+    track_quantities(np.ascontiguousarray(w.T)[None], 0, 1, *pred.w_rows, pred.p0, U, np.empty((48, R)))
+    np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
+    parts = np.empty((24, 1, R))
+    m, q = 8, 48
+    work = (np.empty((R, 44)), np.empty((R, 44)), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
+            np.empty((m, R)), np.empty((24, R)), np.empty((m, R)), np.empty((pred.x_span, R)))
+    advance_rows(S, 0, 1, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
+                 term.saturation, parts, *work)
+    assert pred.x_rows[1].size < 200 and pred.w_rows[1].size < 200     # the non-zeros only
+    assert np.max(np.abs(S[1].T - ref)) <= 1e-12 * np.max(np.abs(ref))
+    kernel = term.column_kernel(R)
+    want = np.empty((24, R))
+    kernel(term._rx @ x + (term._rw @ w + term._r0[:, None]), np.empty((8, R)), want)
+    np.testing.assert_allclose(parts[:, 0], want, rtol=1e-9, atol=1e-6)
+    np.testing.assert_array_equal(parts[16:, 0] > 0, want[16:] > 0)   # the same wheels on their flanges
+
+
+def test_more_than_one_substep_runs_the_reference_loop(paper):
+    """The fast engine is for one ETD2RK sub-step; a plant with two is refused by name and 'auto' is exact."""
+    sc, model, _ = paper
+    from tankcar_sim.simulation.discrete import discretize
+    from tankcar_sim.simulation.loop import SimulationError
+    plant2 = discretize(model, sc.dt, nonlinear=WheelRailContact(model, substeps=2))
+    assert not supports(plant2)
+    with pytest.raises(SimulationError, match="2 sub-steps"):
+        ContactStepMatrices(plant2)
+    tb = TrackBatch.from_scenario(sc.with_(duration=0.2), [0])
+    auto = simulate_batch(plant2, tb, 200, model=model, controllers=('passive',))
+    exact = simulate_batch(plant2, tb, 200, model=model, controllers=('passive',), method='exact')
+    assert np.array_equal(auto.final_state, exact.final_state)
 
 
 def _compare(fast, exact, rel=1e-9):

@@ -1,34 +1,38 @@
 r"""Fast batch engine for a plant with the nonlinear wheel-rail contact (issue 16).
 
-The reference step (:func:`tankcar_sim.simulation.discrete.step`) advances
-the whole 44-state linear part ``s`` times per plant step (exponential Euler,
-``f`` held per sub-step). The contact force depends on ``x`` only through the
-48 affine quantities ``z = R_x x + R_w w + r_0`` of
-:attr:`tankcar_sim.vehicle.contact.WheelRailContact.rows` and enters through
-``N``; writing the ``s`` sub-steps out (``A_h, B_h, G_h, N_h`` the sub-step
-ZOH matrices, ``S_i = \sum_{j<i} A_h^j``, ``f_j`` the force of sub-step ``j``):
+The reference step (:func:`tankcar_sim.simulation.discrete.step`) with one
+sub-step is the ETD2RK step: the force ``f`` at the sample, an
+exponential-Euler predictor ``a`` and ``f`` again there. The contact force
+depends on ``x`` only through the 48 affine quantities ``z = R_x x + R_w w +
+r_0`` of :attr:`tankcar_sim.vehicle.contact.WheelRailContact.rows`, and
+``R_x`` has 160 non-zeros (each quantity reads 1 to 8 wheelset and bogie
+states). Per step and car (``zeta`` the car's state, ``x`` or ``[x; jack
+force]``, ``T`` its linear step, ``N = [N_d; 0]``, ``N_2 = [N_{2,d}; 0]``):
 
 .. math::
 
-    z_i &= R_x A_h^i x_k + R_x S_i B_h u_k + (R_x S_i G_h + R_w) w_k + r_0
-           + \sum_{j<i} R_x A_h^{i-1-j} N_h f_j ,\\
-    x_{k+1} &= A_d x_k + B_d u_k + G_d w_k + \sum_{j<s} A_h^{s-1-j} N_h f_j ,
+    f_k &= f(R_x \zeta_k + R_w w_k + r_0), \qquad
+    a = T \zeta_k + G_d w_k + N f_k, \qquad f_a = f(R_x a + R_w w_k + r_0),\\
+    \zeta_{k+1} &= a + N_2 (f_a - f_k)
 
-the same step rearranged (``A_h^s = A_d``, ``S_s B_h = B_d``, ``S_s G_h =
-G_d``): exact up to rounding, not bit for bit. Per step and car this is one
-product for the linear step (as in the linear fast engine, with the jack in
-the closed-loop state of :func:`~tankcar_sim.simulation.simulate.closed_loop_matrix`),
-one for the predictions of all ``s`` sub-steps' quantities, the ``w`` parts
-in large products per block of steps, and per sub-step only small products
-on the 48 quantities and the element-wise force
-(:class:`~tankcar_sim.vehicle.contact.ColumnForceKernel`) -- for the columns of
-all cars at once. The reference loop (:class:`~tankcar_sim.simulation.loop.ClosedLoop`,
-the real :func:`step`) takes over for an active car from a step at which a
-jack limit would engage, as in the linear engine.
+-- the reference step's arithmetic in another order (``T zeta_k + G_d w_k``
+is the linear engine's recursion, with the jack in the closed-loop state of
+:func:`~tankcar_sim.simulation.simulate.closed_loop_matrix`): equal up to
+rounding, not bit for bit. :func:`advance_rows` runs a block of steps of one
+car in one compiled call: the products with ``T``, ``N`` and ``N_2`` are
+numba's BLAS calls, the quantities come from ``R_x``'s compressed rows, and
+the force is the one kernel
+(:func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`). The ``w``
+parts ``R_w w + r_0`` are computed once per block for all cars
+(:func:`track_quantities`). The reference loop
+(:class:`~tankcar_sim.simulation.loop.ClosedLoop`, the real :func:`step`)
+takes over for an active car from a step at which a jack limit would
+engage, as in the linear engine. A plant with more than one sub-step per
+step runs the reference loop (``method='auto'``).
 
 The chunk driver is ``simulate._run_fast_contact`` (it shares the linear
 engine's chunking, prefetch and output statistics there); this module holds
-the rearranged step's matrices and kernels only, so the import goes one way.
+the step's matrices and kernels only, so the import goes one way.
 
 Agreement with the reference loop (``method='exact'``): rounding only
 (the documented bound of the batch engines, 1e-8 relative; measured
@@ -41,129 +45,199 @@ from typing import Any
 
 import numpy as np
 
+from numba import njit
+
 from tankcar_sim.simulation.discrete import Plant, term_name
 from tankcar_sim.simulation.loop import SimulationError
+from tankcar_sim.vehicle.contact_kernel import wheel_rail_forces
 
-__all__ = ['SubstepPrediction', 'supports']
+__all__ = ['ContactStepMatrices', 'supports']
 
-#: Steps per block of the ``w``-part products (bounds their buffer: block x R x 48 s floats).
+#: Steps per block of :func:`track_quantities` and :func:`advance_rows` calls (buffer: block x 48 x R floats).
 _W_BLOCK = 64
 
 
 def supports(plant: Plant) -> bool:
-    """Tell whether the fast nonlinear engine applies: a term with affine rows and a row kernel."""
+    """Tell whether the fast nonlinear engine applies: one sub-step, a term with affine rows and a row kernel."""
     term = getattr(plant, 'nonlinear', None)
     return term is not None and hasattr(term, 'rows') and hasattr(term, 'column_kernel') \
-        and getattr(plant, 'substep', None) is not None
+        and getattr(plant, 'substep', None) is not None and int(getattr(term, 'substeps', 0)) == 1
 
 
-class SubstepPrediction:
-    r"""The matrices of the rearranged step (module doc) for one plant.
+@njit(cache=True, nogil=True)
+def _sparse_rows(X, indptr, indices, coeffs, base, xt, z):  # pragma: no cover - compiled
+    """Write ``z[r, c] = base[r, c] + sum_p coeffs[p] X[c, indices[p]]`` over row ``r``'s entries.
+
+    ``X`` (R, n) is first transposed into ``xt`` (>= max index + 1, R), so the
+    sums run along contiguous columns.
+    """
+    R = X.shape[0]
+    for c in range(R):
+        for k in range(xt.shape[0]):
+            xt[k, c] = X[c, k]
+    for r in range(z.shape[0]):
+        for c in range(R):
+            z[r, c] = base[r, c]
+        for p in range(indptr[r], indptr[r + 1]):
+            k = indices[p]
+            a = coeffs[p]
+            for c in range(R):
+                z[r, c] += a * xt[k, c]
+
+
+@njit(cache=True, nogil=True)
+def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: no cover - compiled
+    """Write the ``w`` parts ``U[k] = R_w w_{j0+k} + r_0`` (q, R) of steps ``j0 .. j1``.
 
     Args:
-        plant: a nonlinear :class:`~tankcar_sim.simulation.discrete.Plant` whose
-            term has ``rows`` (``(R, r_0)``, ``R`` (q, n + p)) and ``column_kernel``.
+        W: (steps, R, p) the excitation rows; ``indptr, indices, coeffs``: ``R_w`` in
+            compressed rows; r0: (q,); U: (>= j1 - j0, q, R) receives the parts; wt: (p, R) work.
+    """
+    for k in range(j1 - j0):
+        w, u = W[j0 + k], U[k]
+        R = w.shape[0]
+        for c in range(R):         # transposed, so the sums run along contiguous columns
+            for kk in range(wt.shape[0]):
+                wt[kk, c] = w[c, kk]
+        for r in range(u.shape[0]):
+            for c in range(R):
+                u[r, c] = r0[r]
+            for p in range(indptr[r], indptr[r + 1]):
+                kk = indices[p]
+                a = coeffs[p]
+                for c in range(R):
+                    u[r, c] += a * wt[kk, c]
+
+
+@njit(cache=True, nogil=True)
+def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, indptr, indices, coeffs, mu_transfer, flange, saturation,
+                 parts, lin, nf, zk, za, f0, fa, prt, e1, xt):  # pragma: no cover - compiled
+    r"""Advance one car's rows ``i0 .. i1`` by the ETD2RK step (module doc), all columns.
+
+    ``n_a`` is the car's state size, ``q`` quantities, ``m`` forces, ``R`` columns;
+    all arrays C order.
+
+    Args:
+        S: (rows, R, n_a) the car's states, row ``i + 1`` pre-filled with ``G_d w_i``.
+        i0, i1: the rows to advance.
+        U: (block, q, R) ``R_w w_i + r_0`` at ``[i - j0]`` (:func:`track_quantities`).
+        AT, N1T, N2T: (n_a, n_a), (m, n_a), (m, n_a) ``T^T``, ``N^T``, ``N_2^T``.
+        indptr, indices, coeffs: ``R_x`` in compressed rows.
+        mu_transfer, flange, saturation: as
+            :func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`.
+        parts: (24, rows, R) receives the force parts at each sample (the outputs' contact terms).
+        lin, nf, zk, za, f0, fa, prt, e1, xt: work arrays (R, n_a), (R, n_a), (q, R), (q, R), (m, R),
+            (m, R), (24, R), (8, R), (max index of ``R_x`` + 1, R).
+    """
+    R = S.shape[1]
+    na = S.shape[2]
+    for i in range(i0, i1):
+        x, nxt, u = S[i], S[i + 1], U[i - j0]
+        _sparse_rows(x, indptr, indices, coeffs, u, xt, zk)
+        wheel_rail_forces(zk, mu_transfer, flange, saturation, f0, prt, e1)    # f_k
+        for r in range(prt.shape[0]):       # the force parts at the sample, for the outputs
+            for c in range(R):
+                parts[r, i, c] = prt[r, c]
+        np.dot(x, AT, lin)
+        np.dot(f0.T, N1T, nf)
+        for c in range(R):                  # the predictor a, in row i + 1
+            for r in range(na):
+                nxt[c, r] += lin[c, r] + nf[c, r]
+        _sparse_rows(nxt, indptr, indices, coeffs, u, xt, za)
+        wheel_rail_forces(za, mu_transfer, flange, saturation, fa, prt, e1)    # f_a
+        fa -= f0
+        np.dot(fa.T, N2T, nf)
+        for c in range(R):
+            for r in range(na):
+                nxt[c, r] += nf[c, r]
+
+
+class ContactStepMatrices:
+    r"""The matrices of the fast step (module doc) for one plant.
+
+    Args:
+        plant: a nonlinear :class:`~tankcar_sim.simulation.discrete.Plant` with one
+            sub-step whose term has ``rows`` (``(R, r_0)``, ``R`` (q, n + p)) and ``column_kernel``.
 
     Raises:
-        SimulationError: the term does not provide them.
+        SimulationError: the term does not provide them, or has more than one sub-step.
 
     Attributes:
-        s: sub-steps; q: quantities per sub-step (48); m: forces (8).
-        Px: (s q, n) ``R_x A_h^i`` stacked over ``i``.
-        Pu: (s q, n_u) ``R_x S_i B_h``.
-        Pw: (s q, p) ``R_x S_i G_h + R_w``; p0: (s q,) ``r_0`` tiled.
-        L_T: per sub-step ``i`` the (m i, q) ``[R_x A_h^{i-1-j} N_h]_{j<i}^T`` (``i = 0``: ``None``).
-        Nbig: (n, s m) ``[A_h^{s-1-j} N_h]_j``.
+        q: quantities (48); m: forces (8).
+        x_rows, w_rows: ``R_x`` (q, n) and ``R_w`` (q, p) in compressed rows
+            ``(indptr, indices, coeffs)`` (their ~160 non-zeros each).
+        x_span: the states ``R_x`` reads, ``x[:x_span]`` (38).
+        p0: (q,) ``r_0``.
+        N12: (n, 2 m) ``[N_d  N_{2,d}]``.
     """
 
     def __init__(self, plant: Plant) -> None:
         if not supports(plant):
-            raise SimulationError(f'the fast nonlinear engine needs a contact term with affine rows; '
-                                  f'{term_name(plant.nonlinear)!r} has none')
+            raise SimulationError(f'the fast nonlinear engine needs a contact term with affine rows and one '
+                                  f'sub-step; {term_name(plant.nonlinear)!r} has '
+                                  f'{getattr(plant.nonlinear, "substeps", None)!r} sub-steps'
+                                  + ('' if hasattr(plant.nonlinear, 'rows') else ' and no rows'))
         term, sub = plant.nonlinear, plant.substep
         rows, r0 = term.rows
         n = plant.Ad.shape[0]
-        rx, rw = np.asarray(rows[:, :n]), np.asarray(rows[:, n:])
-        s, q, m = int(term.substeps), rows.shape[0], sub.Nd.shape[1]
-        powers = [np.eye(n)]
-        for _ in range(s):
-            powers.append(sub.Ad @ powers[-1])
-        sums = [np.zeros((n, n))]
-        for i in range(s):
-            sums.append(sums[-1] + powers[i])
-        self.s, self.q, self.m = s, q, m
-        self.Px = np.vstack([rx @ powers[i] for i in range(s)])
-        self.Pu = np.vstack([rx @ sums[i] @ sub.Bd for i in range(s)])
-        self.Pw = np.ascontiguousarray(np.vstack([rx @ sums[i] @ sub.Gd + rw for i in range(s)]))
-        self.p0 = np.tile(np.asarray(r0, dtype=float), s)
-        self.L_T = [np.ascontiguousarray(np.hstack([rx @ powers[i - 1 - j] @ sub.Nd for j in range(i)]).T)
-                    if i else None for i in range(s)]
-        self.Nbig = np.hstack([powers[s - 1 - j] @ sub.Nd for j in range(s)])
+        self.q, self.m = rows.shape[0], sub.Nd.shape[1]
+        self.x_rows = _compressed(np.asarray(rows[:, :n], dtype=float))
+        self.x_span = int(self.x_rows[1].max()) + 1 if self.x_rows[1].size else 1
+        self.w_rows = _compressed(np.asarray(rows[:, n:], dtype=float))
+        self.p0 = np.ascontiguousarray(r0, dtype=float)
+        self.N12 = np.hstack([sub.Nd, sub.Nd2])
 
-    def car(self, transition: np.ndarray, u_rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Fortran-ordered ``(A, T, N)`` of one car with state ``zeta`` (n_a,) = x or [x; jack force].
+    def car(self, transition: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """C-ordered ``(T^T, N^T, N_2^T)`` of one car with state ``zeta`` (n_a,) = x or [x; jack force].
 
         Args:
-            transition: (n_a, n_a) the car's linear step (``A_d`` or the closed loop).
-            u_rows: (n_u, n_a) ``u_k`` as a function of ``zeta_k`` (``None``: u = 0, the passive car).
+            transition: (n_a, n_a) the car's linear step ``T`` (``A_d`` or the closed loop).
 
         Returns:
-            ``A`` (n_a, n_a), ``T`` (s q, n_a) the predictions, ``N`` (n_a, s m) the forces' effect.
+            ``T^T`` (n_a, n_a) and the forces' effects ``N^T``, ``N_2^T`` (m, n_a).
         """
-        na = transition.shape[0]
-        n = self.Px.shape[1]
-        T = np.zeros((self.Px.shape[0], na))
-        T[:, :n] = self.Px
-        if u_rows is not None:
-            T += self.Pu @ u_rows
-        N = np.zeros((na, self.Nbig.shape[1]))
-        N[:n] = self.Nbig
-        return tuple(np.asfortranarray(M) for M in (transition, T, N))
+        na, m = transition.shape[0], self.m
+        N = np.zeros((na, 2 * m))
+        N[:self.N12.shape[0]] = self.N12
+        return (np.ascontiguousarray(transition.T), np.ascontiguousarray(N[:, :m].T),
+                np.ascontiguousarray(N[:, m:].T))
+
+
+def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``M`` in compressed rows: ``(indptr, indices, coeffs)``, the non-zeros of each row in column order."""
+    nz = [np.flatnonzero(row) for row in M]
+    indptr = np.concatenate([[0], np.cumsum([len(k) for k in nz])]).astype(np.int64)
+    indices = np.concatenate(nz).astype(np.int64) if nz else np.zeros(0, np.int64)
+    return indptr, indices, np.ascontiguousarray(np.concatenate([row[k] for row, k in zip(M, nz)]))
 
 
 class _Kernel:
-    """The per-step recursion of the module doc for the columns of several cars.
+    """The per-step recursion of the module doc for the columns of several cars (:func:`advance_rows`).
 
-    The quantities and forces are kept quantity-major, ``(s q, cars x R)`` and
-    ``(s m, cars x R)``, so every block of the force evaluation is one contiguous
-    slab (a column slice of the states' rows layout costs several times more
-    per numpy call); the states stay in the linear engine's rows layout.
+    The cars are independent given ``w``: each advances a whole block of steps
+    in one compiled call; the force parts at the samples go to a
+    ``(24, rows, R)`` array per car for the outputs.
     """
 
-    def __init__(self, pred: SubstepPrediction, term: Any, cars: list[Any], n_real: int, gemm: Any,
+    def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, gemm: Any,
                  rows: int) -> None:
-        self.pred, self.cars, self.gemm, self.n_real = pred, cars, gemm, n_real
-        cols = n_real * len(cars)
-        # the force parts of sub-step 0 of every step: the contact at the samples, for the outputs
-        self.parts = np.empty((rows, 3 * pred.m, cols))
-        self.Z = np.empty((pred.s * pred.q, cols))      # predicted quantities of every sub-step
-        self.F = np.empty((pred.s * pred.m, cols))      # forces of every sub-step
-        self.kernel = term.column_kernel(cols)
-        self.LF = [None if L is None else np.asfortranarray(L) for L in pred.L_T]
+        del gemm     # the products are numba's BLAS calls
+        self.pred, self.cars, self.n_real, self.term = pred, cars, n_real, term
+        m, q, R = pred.m, pred.q, n_real
+        self.parts = [np.empty((3 * m, rows, R)) for _ in cars]
+        self.work = [(np.empty((R, car.mats[0].shape[0])), np.empty((R, car.mats[0].shape[0])),
+                      np.empty((q, R)), np.empty((q, R)), np.empty((m, R)), np.empty((m, R)),
+                      np.empty((3 * m, R)), np.empty((m, R)), np.empty((pred.x_span, R))) for car in cars]
 
-    def run(self, states: list[np.ndarray], WZ: np.ndarray, j0: int, i0: int, i1: int) -> None:
+    def run(self, states: list[np.ndarray], U: np.ndarray, j0: int, i0: int, i1: int) -> None:
         """Advance ``states[c]`` rows ``i0 .. i1`` (row ``i + 1`` pre-filled with ``G_d w_i``).
 
-        ``WZ[i - j0]`` (s q, R) is the ``w`` part of the predictions of step ``i``.
+        ``U[i - j0]`` (q, R): ``R_w w_i + r_0`` (:func:`track_quantities`).
         """
-        pred, gemm, R = self.pred, self.gemm, self.n_real
-        Z, F, kernel, LF = self.Z, self.F, self.kernel, self.LF
-        q, m, s = pred.q, pred.m, pred.s
-        Zc = Z.reshape(Z.shape[0], len(self.cars), R)
-        cars = [(car, S, slice(r, r + R)) for car, S, r in zip(self.cars, states, range(0, Z.shape[1], R))]
-        single = len(cars) == 1
-        for i in range(i0, i1):
-            for car, S, cols in cars:
-                np.matmul(car.T, S[i].T, out=Z[:, cols])
-            Zc += WZ[i - j0][:, None, :]
-            for j in range(s):
-                zj = Z[j * q:(j + 1) * q]
-                if j:   # the forces of the earlier sub-steps of this step
-                    gemm(1.0, F[:j * m].T, LF[j], 1.0, zj.T, overwrite_c=1)
-                kernel(zj, F[j * m:(j + 1) * m], self.parts[i] if j == 0 else None)
-            for car, S, cols in cars:
-                gemm(1.0, car.AF, S[i].T, 1.0, S[i + 1].T, overwrite_c=1)
-                gemm(1.0, car.NF, F if single else F[:, cols], 1.0, S[i + 1].T, overwrite_c=1)
+        t, rows = self.term, self.pred.x_rows
+        for k, (car, S) in enumerate(zip(self.cars, states)):
+            advance_rows(S, i0, i1, U, j0, *car.mats, *rows, t.mu * t.transfer, t.flange, t.saturation,
+                         self.parts[k], *self.work[k])
 
 
 class _LinearPart:
@@ -180,16 +254,16 @@ def _contact_outputs(selection: Any, kernel: Any, lin: np.ndarray, x: np.ndarray
                      j0: int, j1: int, source: list) -> None:
     """Add the contact's output corrections of chunk rows ``j0 .. j1-1`` to ``lin`` (rows, R, n_lin).
 
-    From the force parts the kernel recorded at sub-step 0 of those steps (the
+    From the force parts the kernel recorded at those steps' samples (the
     contact at the samples themselves), else (rows the reference loop ran) by
     :meth:`~tankcar_sim.vehicle.outputs.OutputMap.apply_contact`.
     """
     if selection.contact is None:
         return
-    for b0, b1, parts, cols in source:
+    for b0, b1, parts in source:
         if b0 <= j0 and j1 <= b1:
             rows, R = j1 - j0, lin.shape[1]
-            p = np.ascontiguousarray(np.swapaxes(parts[j0:j1, :, cols], 0, 1)).reshape(parts.shape[1], rows * R)
+            p = parts[:, j0:j1].reshape(parts.shape[0], rows * R)      # a view: rows, then columns
             selection.add_contact_state(lin, *kernel.contact_state(p))
             return
     selection.apply_contact(lin, x, W[j0:j1])
@@ -198,6 +272,5 @@ def _contact_outputs(selection: Any, kernel: Any, lin: np.ndarray, x: np.ndarray
 class _Car:
     """One car's matrices and its fallback to the reference loop (active cars: ``_ActiveCar``)."""
 
-    def __init__(self, name: str, AF: np.ndarray, TF: np.ndarray, NF: np.ndarray, active: Any) -> None:
-        self.name, self.AF, self.NF, self.active = name, AF, NF, active
-        self.T = np.ascontiguousarray(TF)
+    def __init__(self, name: str, mats: tuple[np.ndarray, ...], active: Any) -> None:
+        self.name, self.mats, self.active = name, mats, active

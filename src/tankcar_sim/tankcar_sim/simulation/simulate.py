@@ -74,8 +74,8 @@ from tankcar_lqr.controllers import Controller, Passive, StaticGain
 from tankcar_ros import blas
 from tankcar_sim.vehicle import layout
 from tankcar_sim.simulation.actuator import JackActuator, JackParams
-from tankcar_sim.simulation.contact_batch import (_W_BLOCK, SubstepPrediction, _Car, _contact_outputs, _Kernel,
-                                                  _LinearPart)
+from tankcar_sim.simulation.contact_batch import (_W_BLOCK, ContactStepMatrices, _Car, _contact_outputs, _Kernel,
+                                                  _LinearPart, track_quantities)
 from tankcar_sim.simulation.contact_batch import supports as supports_fast_nonlinear
 from tankcar_sim.simulation.discrete import DiscretePlant, step
 from tankcar_sim.simulation.loop import ClosedLoop, SimulationError, Trajectory, require_linear, run_loop
@@ -1146,18 +1146,14 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     n_real = len(excitations)
     n_samples = n_steps + 1
     gemm = _inplace_gemm()
-    pred = SubstepPrediction(plant)
+    pred = ContactStepMatrices(plant)
     models: list[_Car] = []
     for c, ctrl in cars.items():
         if _commands_nothing(ctrl):
-            AF, TF, NF = pred.car(plant.Ad, None)
-            models.append(_Car(c, AF, TF, NF, None))
+            models.append(_Car(c, pred.car(plant.Ad), None))
         else:
             act = _ActiveCar(plant, ctrl, jack_params, n_real, n_steps, gemm)
-            Acl = np.ascontiguousarray(act.AclF)
-            # u_k = a F_{k-1} - b K x_k: the jack rows of the closed loop
-            AF, TF, NF = pred.car(Acl, Acl[nx:])
-            models.append(_Car(c, AF, TF, NF, act))
+            models.append(_Car(c, pred.car(np.ascontiguousarray(act.AclF)), act))
     width = {car.name: nx + (nu if car.active is not None else 0) for car in models}
     m_max = min(chunk, n_samples)
     buf = {car.name: np.empty((m_max + 1, n_real, width[car.name])) for car in models}
@@ -1168,7 +1164,8 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     starts = list(range(0, n_samples, chunk))
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))
-    WZ = np.empty((_W_BLOCK, pred.Pw.shape[0], n_real))
+    U = np.empty((_W_BLOCK, pred.q, n_real))
+    wt = np.empty((layout.N_DISTURBANCES, n_real))
     kernel_of = plant.nonlinear.column_kernel(1)
     try:
         for ci, k0 in enumerate(starts):
@@ -1196,13 +1193,11 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                         kernels[key] = _Kernel(pred, plant.nonlinear, fast, n_real, gemm, m_max)
                     kern = kernels[key]
                     for p, car in enumerate(fast):
-                        source[car.name].append((b0, b1, kern.parts, slice(p * n_real, (p + 1) * n_real)))
+                        source[car.name].append((b0, b1, kern.parts[p]))
                     for j0 in range(b0, b1, _W_BLOCK):
                         j1 = min(j0 + _W_BLOCK, b1)
-                        wz = WZ[:j1 - j0]
-                        np.matmul(pred.Pw, np.swapaxes(W[j0:j1], 1, 2), out=wz)
-                        wz += pred.p0[:, None]
-                        kern.run([Ss[car.name] for car in fast], wz, j0, j0, j1)
+                        track_quantities(W, j0, j1, *pred.w_rows, pred.p0, U, wt)
+                        kern.run([Ss[car.name] for car in fast], U, j0, j0, j1)
                 for car in models:
                     act = car.active
                     if act is None:
