@@ -6,19 +6,24 @@ so the ratios measured here in one run are the meaningful numbers):
 * ``single_*``: one run of ``SPAN`` s of the paper scenario, passive car, the
   single-run reference loop (:func:`tankcar_sim.simulation.simulate.run_scenario`,
   outputs not computed): linear contact, nonlinear contact
-  (:data:`tankcar_sim.vehicle.contact.DEFAULT_SUBSTEPS` sub-steps per 1 ms),
+  (the paper preset's ``contact_substeps`` ETD2RK sub-steps per 1 ms, ``substeps``),
   ``single_nonlinear_vs_linear``;
-* ``batch_*``: ``REALIZATIONS`` realisations x (passive, LQR) over ``SPAN`` s, best of ``REPEATS``,
+* ``batch_*``: ``REALIZATIONS`` realisations x (passive, LQR) over ``SPAN`` s (and
+  ``SHORT_SPAN`` s), best of ``REPEATS``,
   through :func:`tankcar_sim.simulation.simulate.simulate_batch` with the Monte
   Carlo quantities: linear contact with the fast engine (the Monte Carlo's
   default), linear with the exact engine (the reference loop, vectorised over
   the columns), nonlinear with the fast engine (:mod:`tankcar_sim.simulation.contact_batch`,
   the Monte Carlo's engine for it) and with the exact one;
-  ``batch_cpu_s_per_realization_*`` scaled to the paper run (68 s) and the
+  ``batch_cpu_s_per_realization_*`` extrapolated to the paper run (68 s) from
+  the two spans, ``c(68) = c(SHORT) + (c(SPAN) - c(SHORT)) (68 - SHORT) / (SPAN - SHORT)``,
+  so the costs paid once per batch (the start from equilibrium, with its
+  relaxation for realisations 58 and 64, and the LQR car's start transient
+  in the reference loop) are counted once and not scaled with the run; and the
   ratios ``batch_nonlinear_vs_linear_fast`` (fast vs fast: issue 16 target
   within 1.5x), ``batch_nonlinear_exact_vs_linear_fast``, ``_vs_linear_exact``
   and ``batch_nonlinear_fast_vs_exact`` (the speed-up of the contact engine);
-* ``paper_100_realizations_nonlinear_s_scaled``: the scaled wall time of 100
+* ``paper_100_realizations_nonlinear_cpu_s``: the extrapolated CPU time of 100
   paper runs with the nonlinear fast engine in one process (Monte Carlo target
   < 10 s on 2 cores; the study itself: ``bench_montecarlo.py``).
 
@@ -31,7 +36,10 @@ so the ratios measured here in one run are the meaningful numbers):
 
 The realisations are ``REALIZATION_LIST`` (0-99). Two of them (58, 64) need
 the relaxed quasi-static start (:func:`tankcar_sim.simulation.simulate.initial_state`),
-about 1.5 s once per batch, inside the timed figures.
+about 1 s once per batch, inside the timed figures (once, by the extrapolation).
+The Monte Carlo groups run alternately, ``REPEATS`` + 1 times each, and the
+figure is each one's least CPU time (the machine is shared: the ratio of
+two single runs moves by 20 %).
 """
 from __future__ import annotations
 
@@ -39,6 +47,8 @@ import os
 import time
 
 SPAN = 4.0
+#: The shorter span of the batch cases' extrapolation (module doc).
+SHORT_SPAN = 1.0
 #: Realisations of the batch cases (module doc).
 REALIZATION_LIST = tuple(range(100))
 REALIZATIONS = len(REALIZATION_LIST)
@@ -59,7 +69,6 @@ def run() -> dict:
     from tankcar_sim.simulation.actuator import load_jack_params
     from tankcar_sim.simulation.scenario import paper_scenario
     from tankcar_sim.simulation.simulate import TrackBatch, run_scenario, simulate_batch, vehicle_plant
-    from tankcar_sim.vehicle.contact import DEFAULT_SUBSTEPS
     from tankcar_sim.vehicle.model import build_model
 
     full = paper_scenario().duration
@@ -71,7 +80,8 @@ def run() -> dict:
     sc_lin, model_lin, _ = cases['linear']
     K = design_gains(sc_lin.params, sc_lin.speed, sc_lin.dt, model=model_lin, **dict(sc_lin.design_options)).K
     jack = load_jack_params()
-    out: dict = {'span_s': SPAN, 'paper_duration_s': full, 'substeps': DEFAULT_SUBSTEPS,
+    out: dict = {'span_s': SPAN, 'short_span_s': SHORT_SPAN, 'paper_duration_s': full,
+                 'substeps': cases['nonlinear'][2].nonlinear.substeps,
                  'realizations': REALIZATIONS}
     single = {}
     for contact, (sc, model, plant) in cases.items():
@@ -84,23 +94,28 @@ def run() -> dict:
     for label, contact, method in (('linear_fast', 'linear', 'fast'), ('linear_exact', 'linear', 'exact'),
                                    ('nonlinear', 'nonlinear', 'fast'), ('nonlinear_exact', 'nonlinear', 'exact')):
         sc, model, plant = cases[contact]
-        tb = TrackBatch.from_scenario(sc, REALIZATION_LIST)
-        # best of REPEATS: the first call of a size pays first-call costs (TRACK's plans, fresh pages
-        # of the chunk buffers: glibc maps them anew until its mmap threshold has grown); a
-        # Monte Carlo worker runs many batches in one process, so the warm figure is its cost
-        wall, cpu = min((_timed(lambda: simulate_batch(plant, tb, sc.n_steps, K=K, jack_params=jack, model=model,
-                                                       quantities=QUANTITIES, method=method))[1:]
-                         for _ in range(REPEATS)), key=lambda t: t[1])
-        per[label] = cpu / REALIZATIONS * full / SPAN
-        out[f'batch_{label}_s'] = round(wall, 3)
+        spans = {}
+        for span in (SHORT_SPAN, SPAN):
+            scs = sc.with_(duration=span)
+            tb = TrackBatch.from_scenario(scs, REALIZATION_LIST)
+            # best of REPEATS: the first call of a size pays first-call costs (TRACK's plans, fresh pages
+            # of the chunk buffers: glibc maps them anew until its mmap threshold has grown); a
+            # Monte Carlo worker runs many batches in one process, so the warm figure is its cost
+            spans[span] = min((_timed(lambda: simulate_batch(plant, tb, scs.n_steps, K=K, jack_params=jack,
+                                                             model=model, quantities=QUANTITIES,
+                                                             method=method))[1:]
+                               for _ in range(REPEATS)), key=lambda t: t[1])
+        (_, c1), (w2, c2) = spans[SHORT_SPAN], spans[SPAN]
+        per[label] = (c1 + (c2 - c1) * (full - SHORT_SPAN) / (SPAN - SHORT_SPAN)) / REALIZATIONS
+        out[f'batch_{label}_s'] = round(w2, 3)
+        out[f'batch_{label}_start_cpu_s'] = round(max(0.0, c1 - (c2 - c1) * SHORT_SPAN / (SPAN - SHORT_SPAN)), 3)
         out[f'batch_cpu_s_per_realization_{label}'] = round(per[label], 3)
     out['batch_nonlinear_vs_linear_fast'] = round(per['nonlinear'] / per['linear_fast'], 2)
     out['batch_nonlinear_vs_linear_exact'] = round(per['nonlinear'] / per['linear_exact'], 2)
     out['batch_nonlinear_exact_vs_linear_fast'] = round(per['nonlinear_exact'] / per['linear_fast'], 2)
     out['batch_nonlinear_fast_vs_exact'] = round(per['nonlinear'] / per['nonlinear_exact'], 2)
     out['target_within_1_5x_of_linear_met'] = bool(per['nonlinear'] <= 1.5 * per['linear_fast'])
-    out['paper_100_realizations_nonlinear_s_scaled'] = round(
-        out['batch_nonlinear_s'] / REALIZATIONS * 100 * full / SPAN, 1)
+    out['paper_100_realizations_nonlinear_cpu_s'] = round(per['nonlinear'] * 100, 1)
     out.update(_montecarlo_groups())
     out['load_average_1min'] = round(os.getloadavg()[0], 2)
     out['measured_at'] = time.strftime('%Y-%m-%dT%H:%M:%S%z')
@@ -113,14 +128,21 @@ def _montecarlo_groups() -> dict:
 
     from tankcar_sim.montecarlo.study import PaperEngine, StudyConfig
     out: dict = {}
-    cpu = {}
+    engines = {}
     for contact in ('linear', 'nonlinear'):
         cfg = StudyConfig(runs=25, seed=0, overrides=(('contact', contact),))
         engine = PaperEngine(lanes=25)
         setup = engine.prepare(cfg, cfg.cases[0])
         engine.run_batch(setup, np.arange(2))    # warm-up: the engine runs the whole group
-        _, _, cpu[contact] = _timed(lambda: engine.run_batch(setup, np.arange(25)))
+        engines[contact] = (engine, setup)
+    runs: dict = {contact: [] for contact in engines}
+    for _ in range(REPEATS + 1):                 # alternately, so both see the same machine
+        for contact, (engine, setup) in engines.items():
+            runs[contact].append(_timed(lambda: engine.run_batch(setup, np.arange(25)))[2])
+    cpu = {contact: min(t) for contact, t in runs.items()}
+    for contact in engines:
         out[f'mc_group_cpu_s_{contact}'] = round(cpu[contact], 2)
+        out[f'mc_group_cpu_s_{contact}_all'] = [round(t, 2) for t in runs[contact]]
         out[f'mc_100_runs_2_cores_s_{contact}'] = round(4 * cpu[contact] / 2, 1)
         out[f'mc_1000_runs_2_cores_s_{contact}'] = round(40 * cpu[contact] / 2, 1)
     out['mc_group_nonlinear_vs_linear'] = round(cpu['nonlinear'] / cpu['linear'], 2)
