@@ -84,20 +84,25 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
     u = np.random.default_rng(6).normal(size=(4, R)) * 1e4
     assert np.any(term.evaluate(x, w).flange_force > 0)       # not vacuous: flange contact in some columns
     ref = step(plant, x, u, w)
-    S = np.empty((2, R, 44))
+    w2 = w + np.random.default_rng(7).normal(size=w.shape) * 1e-3      # a second step, another w
+    ref2 = step(plant, ref, u, w2)
+    S = np.empty((3, R, 44))
     S[0] = x.T
     S[1] = (plant.Bd @ u + plant.Gd @ w).T       # the engine pre-fills the inputs' part
-    U = np.empty((1, 48, R))
-    track_quantities(np.ascontiguousarray(w.T)[None], 0, 1, *pred.w_rows, pred.p0, U, np.empty((48, R)))
+    S[2] = (plant.Bd @ u + plant.Gd @ w2).T
+    U = np.empty((2, 48, R))
+    track_quantities(np.ascontiguousarray(np.stack([w.T, w2.T])), 0, 2, *pred.w_rows, pred.p0, U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
-    parts = np.empty((24, 1, R))
+    parts = np.empty((24, 2, R))
     m, q = 8, 48
     work = (np.empty((R, 44)), np.empty((R, 44)), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
-            np.empty((m, R)), np.empty((24, R)), np.empty((m, R)), np.empty((pred.x_span, R)))
-    advance_rows(S, 0, 1, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
+            np.empty((m, R)), np.empty((24, R)), np.empty((m, R)), np.empty((pred.x_span, R)), np.empty((q, R)))
+    advance_rows(S, 0, 2, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
                  term.saturation, parts, *work)
     assert pred.x_rows[1].size < 200 and pred.w_rows[1].size < 200     # the non-zeros only
     assert np.max(np.abs(S[1].T - ref)) <= 1e-12 * np.max(np.abs(ref))
+    # the second step starts from the carried quantities
+    assert np.max(np.abs(S[2].T - ref2)) <= 1e-12 * np.max(np.abs(ref2))
     kernel = term.column_kernel(R)
     want = np.empty((24, R))
     kernel(term._rx @ x + (term._rw @ w + term._r0[:, None]), np.empty((8, R)), want)

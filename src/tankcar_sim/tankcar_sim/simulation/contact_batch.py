@@ -110,30 +110,32 @@ def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: 
 
 
 @njit(cache=True, nogil=True)
-def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, indptr, indices, coeffs, mu_transfer, flange, saturation,
-                 parts, lin, nf, zk, za, f0, fa, prt, e1, xt):  # pragma: no cover - compiled
+def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, mu_transfer, flange,
+                 saturation, parts, lin, nf, zk, za, f0, fa, prt, e1, xt, dz):  # pragma: no cover - compiled
     r"""Advance one car's rows ``i0 .. i1`` by the ETD2RK step (module doc), all columns.
 
     ``n_a`` is the car's state size, ``q`` quantities, ``m`` forces, ``R`` columns;
-    all arrays C order.
+    all arrays C order. The quantities at the sample are computed from the
+    state at ``i0`` and carried after: ``z_{k+1} = z_a - U_k + U_{k+1} + R_x N_2 (f_a - f_k)``.
 
     Args:
         S: (rows, R, n_a) the car's states, row ``i + 1`` pre-filled with ``G_d w_i``.
         i0, i1: the rows to advance.
         U: (block, q, R) ``R_w w_i + r_0`` at ``[i - j0]`` (:func:`track_quantities`).
-        AT, N1T, N2T: (n_a, n_a), (m, n_a), (m, n_a) ``T^T``, ``N^T``, ``N_2^T``.
+        AT, N1T, N2T: (n_a, n_a), (m, n_a), (m, n_a) ``T^T``, ``N^T``, ``N_2^T``; RxN2: (q, m) ``R_x N_2``.
         indptr, indices, coeffs: ``R_x`` in compressed rows.
         mu_transfer, flange, saturation: as
             :func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`.
         parts: (24, rows, R) receives the force parts at each sample (the outputs' contact terms).
-        lin, nf, zk, za, f0, fa, prt, e1, xt: work arrays (R, n_a), (R, n_a), (q, R), (q, R), (m, R),
-            (m, R), (24, R), (8, R), (max index of ``R_x`` + 1, R).
+        lin, nf, zk, za, f0, fa, prt, e1, xt, dz: work arrays (R, n_a), (R, n_a), (q, R), (q, R),
+            (m, R), (m, R), (24, R), (8, R), (max index of ``R_x`` + 1, R), (q, R).
     """
     R = S.shape[1]
     na = S.shape[2]
+    q = zk.shape[0]
+    _sparse_rows(S[i0], indptr, indices, coeffs, U[i0 - j0], xt, zk)
     for i in range(i0, i1):
         x, nxt, u = S[i], S[i + 1], U[i - j0]
-        _sparse_rows(x, indptr, indices, coeffs, u, xt, zk)
         wheel_rail_forces(zk, mu_transfer, flange, saturation, f0, prt, e1)    # f_k
         for r in range(prt.shape[0]):       # the force parts at the sample, for the outputs
             for c in range(R):
@@ -150,6 +152,12 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, indptr, indices, coeffs, mu_tra
         for c in range(R):
             for r in range(na):
                 nxt[c, r] += nf[c, r]
+        if i + 1 < i1:                      # z_{k+1}
+            np.dot(RxN2, fa, dz)
+            un = U[i + 1 - j0]
+            for r in range(q):
+                for c in range(R):
+                    zk[r, c] = ((za[r, c] - u[r, c]) + un[r, c]) + dz[r, c]
 
 
 class ContactStepMatrices:
@@ -168,7 +176,7 @@ class ContactStepMatrices:
             ``(indptr, indices, coeffs)`` (their ~160 non-zeros each).
         x_span: the states ``R_x`` reads, ``x[:x_span]`` (38).
         p0: (q,) ``r_0``.
-        N12: (n, 2 m) ``[N_d  N_{2,d}]``.
+        N12: (n, 2 m) ``[N_d  N_{2,d}]``; RxN2: (q, m) ``R_x N_{2,d}``.
     """
 
     def __init__(self, plant: Plant) -> None:
@@ -186,21 +194,22 @@ class ContactStepMatrices:
         self.w_rows = _compressed(np.asarray(rows[:, n:], dtype=float))
         self.p0 = np.ascontiguousarray(r0, dtype=float)
         self.N12 = np.hstack([sub.Nd, sub.Nd2])
+        self.RxN2 = np.ascontiguousarray(np.asarray(rows[:, :n], dtype=float) @ sub.Nd2)
 
-    def car(self, transition: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """C-ordered ``(T^T, N^T, N_2^T)`` of one car with state ``zeta`` (n_a,) = x or [x; jack force].
+    def car(self, transition: np.ndarray) -> tuple[np.ndarray, ...]:
+        """C-ordered ``(T^T, N^T, N_2^T, R_x N_2)`` of one car with state ``zeta`` (n_a,) = x or [x; jack force].
 
         Args:
             transition: (n_a, n_a) the car's linear step ``T`` (``A_d`` or the closed loop).
 
         Returns:
-            ``T^T`` (n_a, n_a) and the forces' effects ``N^T``, ``N_2^T`` (m, n_a).
+            ``T^T`` (n_a, n_a), the forces' effects ``N^T``, ``N_2^T`` (m, n_a) and ``R_x N_2`` (q, m).
         """
         na, m = transition.shape[0], self.m
         N = np.zeros((na, 2 * m))
         N[:self.N12.shape[0]] = self.N12
         return (np.ascontiguousarray(transition.T), np.ascontiguousarray(N[:, :m].T),
-                np.ascontiguousarray(N[:, m:].T))
+                np.ascontiguousarray(N[:, m:].T), self.RxN2)
 
 
 def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,7 +236,8 @@ class _Kernel:
         self.parts = [np.empty((3 * m, rows, R)) for _ in cars]
         self.work = [(np.empty((R, car.mats[0].shape[0])), np.empty((R, car.mats[0].shape[0])),
                       np.empty((q, R)), np.empty((q, R)), np.empty((m, R)), np.empty((m, R)),
-                      np.empty((3 * m, R)), np.empty((m, R)), np.empty((pred.x_span, R))) for car in cars]
+                      np.empty((3 * m, R)), np.empty((m, R)), np.empty((pred.x_span, R)), np.empty((q, R)))
+                     for car in cars]
 
     def run(self, states: list[np.ndarray], U: np.ndarray, j0: int, i0: int, i1: int) -> None:
         """Advance ``states[c]`` rows ``i0 .. i1`` (row ``i + 1`` pre-filled with ``G_d w_i``).
