@@ -91,7 +91,8 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
     S[1] = (plant.Bd @ u + plant.Gd @ w).T       # the engine pre-fills the inputs' part
     S[2] = (plant.Bd @ u + plant.Gd @ w2).T
     U = np.empty((2, 48, R))
-    track_quantities(np.ascontiguousarray(np.stack([w.T, w2.T])), 0, 2, *pred.w_rows, pred.p0, U, np.empty((48, R)))
+    track_quantities(np.ascontiguousarray(np.stack([w.T, w2.T])), 0, 2, *pred.w_rows,
+                     np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
     parts = np.empty((24, 2, R))
     m, q = 8, 48

@@ -91,22 +91,11 @@ def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: 
 
     Args:
         W: (steps, R, p) the excitation rows; ``indptr, indices, coeffs``: ``R_w`` in
-            compressed rows; r0: (q,); U: (>= j1 - j0, q, R) receives the parts; wt: (p, R) work.
+            compressed rows; r0: (q, R) ``r_0`` in every column; U: (>= j1 - j0, q, R)
+            receives the parts; wt: (p, R) work.
     """
     for k in range(j1 - j0):
-        w, u = W[j0 + k], U[k]
-        R = w.shape[0]
-        for c in range(R):         # transposed, so the sums run along contiguous columns
-            for kk in range(wt.shape[0]):
-                wt[kk, c] = w[c, kk]
-        for r in range(u.shape[0]):
-            for c in range(R):
-                u[r, c] = r0[r]
-            for p in range(indptr[r], indptr[r + 1]):
-                kk = indices[p]
-                a = coeffs[p]
-                for c in range(R):
-                    u[r, c] += a * wt[kk, c]
+        _sparse_rows(W[j0 + k], indptr, indices, coeffs, r0, wt, U[k])
 
 
 @njit(cache=True, nogil=True)
@@ -228,9 +217,7 @@ class _Kernel:
     ``(24, rows, R)`` array per car for the outputs.
     """
 
-    def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, gemm: Any,
-                 rows: int) -> None:
-        del gemm     # the products are numba's BLAS calls
+    def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, rows: int) -> None:
         self.pred, self.cars, self.n_real, self.term = pred, cars, n_real, term
         m, q, R = pred.m, pred.q, n_real
         self.parts = [np.empty((3 * m, rows, R)) for _ in cars]

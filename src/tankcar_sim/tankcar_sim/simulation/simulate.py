@@ -1166,6 +1166,7 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     final = np.empty((len(blocks) * n_real, nx))
     U = np.empty((_W_BLOCK, pred.q, n_real))
     wt = np.empty((layout.N_DISTURBANCES, n_real))
+    r0 = np.repeat(pred.p0[:, None], n_real, axis=1)
     kernel_of = plant.nonlinear.column_kernel(1)
     try:
         for ci, k0 in enumerate(starts):
@@ -1190,13 +1191,13 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                 if fast:
                     key = tuple(car.name for car in fast)
                     if key not in kernels:
-                        kernels[key] = _Kernel(pred, plant.nonlinear, fast, n_real, gemm, m_max)
+                        kernels[key] = _Kernel(pred, plant.nonlinear, fast, n_real, m_max)
                     kern = kernels[key]
                     for p, car in enumerate(fast):
                         source[car.name].append((b0, b1, kern.parts[p]))
                     for j0 in range(b0, b1, _W_BLOCK):
                         j1 = min(j0 + _W_BLOCK, b1)
-                        track_quantities(W, j0, j1, *pred.w_rows, pred.p0, U, wt)
+                        track_quantities(W, j0, j1, *pred.w_rows, r0, U, wt)
                         kern.run([Ss[car.name] for car in fast], U, j0, j0, j1)
                 for car in models:
                     act = car.active
