@@ -134,10 +134,12 @@ class ExternalActuator(Node):
         self.create_subscription(JointState, '/tankcar/state', self.on_state, GRAPH_QOS, raw=True)
         self.create_subscription(JointState, '/tankcar/jack_command', self.on_command, GRAPH_QOS,
                                  raw=True)
-        if p['enable_topic']:
-            self.create_subscription(Bool, p['enable_topic'], self.on_enable, OPERATOR_QOS)
+        # the reset before the enable: ready subscriptions are taken in creation order, and an
+        # operator's reset-then-enable can arrive together at a busy node
         if p['reset_topic']:
             self.create_subscription(Empty, p['reset_topic'], self.on_reset, OPERATOR_QOS)
+        if p['enable_topic']:
+            self.create_subscription(Bool, p['enable_topic'], self.on_enable, OPERATOR_QOS)
         self.next_diag = time.monotonic()
         self.get_logger().info(f'external actuator ready: {p["mode"]}, watchdog {self.timeout:g} s')
 

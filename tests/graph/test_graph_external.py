@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rosutil import probe_node
+from rosutil import SCRIPTS, probe_node
 
 from tankcar_sim.graph.runner import GraphConfig, GraphError, run_graph, trajectory_from_bag
 
@@ -122,6 +122,19 @@ def test_conformance_check_fails_a_restarting_watchdog_and_a_non_latching_e_stop
     assert not checks[('e-stop (latching)', 'realtime')].passed, table
     assert checks[('answers every step', 'realtime')].passed, table  # the rest is right
     assert checks[('limits', 'realtime')].passed, table
+
+
+def test_a_reset_and_an_enable_queued_together_are_taken_in_that_order(ros_processes):
+    """The actuator takes a queued reset before a queued enable (the order ``tankcar estop`` sends).
+
+    Seen in a fresh-clone CI run beside a second job: the reset and the enable of
+    ``tankcar estop --reset --enable`` both waited at the busy actuator, the executor took
+    the enable first (creation order), refused it as latched and left the jacks off.
+    """
+    proc = ros_processes.python(SCRIPTS / 'estop_order.py')
+    assert proc.wait(timeout=120) == 0, proc.describe()
+    assert 'acked True True' in proc.stdout(), proc.describe()     # both were queued before the spin
+    assert 'enabled True latched False' in proc.stdout(), proc.describe()
 
 
 def test_estop_command_latches_and_resets_a_running_actuator(ros_env, ros_processes, tmp_path):

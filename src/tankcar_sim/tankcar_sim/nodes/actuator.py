@@ -164,12 +164,16 @@ def make_actuator_node(stop: StopFlag | None = None, *, node_name: str = 'actuat
             enable_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                                     reliability=ReliabilityPolicy.RELIABLE,
                                     durability=DurabilityPolicy.VOLATILE)
-            self.enable_sub = (self.create_subscription(Bool, p['enable_topic'], self.on_enable,
-                                                        enable_qos)
-                               if p['enable_topic'] else None)
+            # the reset before the enable: the executor takes ready subscriptions in creation
+            # order, and `tankcar estop --reset --enable` sends the reset first (acknowledged
+            # before the enable goes out), so a busy node that finds both queued takes them in
+            # that order instead of refusing the enable as "enable while latched"
             self.reset_sub = (self.create_subscription(Empty, p['reset_topic'], self.on_reset,
                                                        enable_qos)
                               if p['reset_topic'] else None)
+            self.enable_sub = (self.create_subscription(Bool, p['enable_topic'], self.on_enable,
+                                                        enable_qos)
+                               if p['enable_topic'] else None)
             self.counts = {'published': {JACK_FORCE_TOPIC: 0, DIAGNOSTICS_TOPIC: 0},
                            'received': {STATE_TOPIC: 0, JACK_COMMAND_TOPIC: 0, 'enable': 0, 'reset': 0},
                            'refused_commands': 0}
