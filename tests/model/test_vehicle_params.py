@@ -122,6 +122,21 @@ def test_file_missing_key(tmp_path):
         load_params(path)
 
 
+def test_file_from_before_contact_substeps_takes_the_presets_entry_and_says_so(tmp_path):
+    path = _write(tmp_path, lambda t: t.pop('contact_substeps'))
+    p = load_params(path)
+    assert p.contact_substeps == load_params().contact_substeps == 1.0
+    table = read_param_table(path)
+    assert 'written before the key existed' in table['contact_substeps']['reason']
+    assert 'contact_substeps' not in yaml.safe_load(path.read_text())['parameters']   # file untouched
+
+
+@pytest.mark.parametrize('bad', [0, 1.5, -2])
+def test_contact_substeps_must_be_a_positive_integer(bad):
+    with pytest.raises(ParamsError, match=rf"'contact_substeps' = {bad}.* must be an integer >= 1"):
+        load_params(overrides={'contact_substeps': bad})
+
+
 def test_file_non_number(tmp_path):
     path = _write(tmp_path, lambda t: t['K_py'].__setitem__('value', '1.4e6 N/m'))
     with pytest.raises(ParamsError) as exc:

@@ -121,6 +121,8 @@ def test_more_than_one_substep_runs_the_reference_loop(paper):
     with pytest.raises(SimulationError, match="2 sub-steps"):
         ContactStepMatrices(plant2)
     tb = TrackBatch.from_scenario(sc.with_(duration=0.2), [0])
+    with pytest.raises(SimulationError, match=r"one sub-step only; this plant has 2"):
+        simulate_batch(plant2, tb, 200, model=model, controllers=('passive',), method='fast')
     auto = simulate_batch(plant2, tb, 200, model=model, controllers=('passive',))
     exact = simulate_batch(plant2, tb, 200, model=model, controllers=('passive',), method='exact')
     assert np.array_equal(auto.final_state, exact.final_state)
@@ -153,11 +155,19 @@ def test_fast_engine_falls_back_to_the_reference_loop_at_jack_limits(paper, gain
     jack = dataclasses.replace(load_jack_params(), force_limit=3e3)     # clips most of the time
     tb = TrackBatch.from_scenario(sc, [2])
     kw = dict(K=gain, jack_params=jack, model=model, controllers=('lqr', 'passive'),
-              quantities=['wheel1left_YQ', 'wheelset1_lateral_rail', 'wheel2right_flange_force'])
+              quantities=['wheel1left_YQ', 'wheelset1_lateral_rail', 'wheel2right_flange_force',
+                          'wheel2right_YQ', 'wheel1right_Q'], decimate=1)
     fast = simulate_batch(plant, tb, sc.n_steps, method='fast', **kw)
     exact = simulate_batch(plant, tb, sc.n_steps, method='exact', **kw)
     assert fast.exact_steps > 512
     _compare(fast, exact)
+    # every sample's outputs, also in the blocks the reference loop took over part-way: the
+    # contact terms of those rows must come from the recomputed states, not the fast rows
+    scale = np.max(np.abs(exact.outputs_decimated), axis=(0, 2), keepdims=True)
+    np.testing.assert_allclose(fast.outputs_decimated, exact.outputs_decimated, rtol=0,
+                               atol=1e-9 * np.max(scale))
+    np.testing.assert_allclose(fast.outputs_decimated / np.maximum(scale, 1e-30),
+                               exact.outputs_decimated / np.maximum(scale, 1e-30), rtol=0, atol=1e-10)
 
 
 def test_passive_only_batch(paper):

@@ -95,6 +95,23 @@ def _free_error(plant: Plant, exact_transition: np.ndarray, n: int, x0: np.ndarr
     return err / scale
 
 
+def test_ramp_input_matrix_is_the_closed_form_phi2():
+    """``N_2 = (1/h) int_0^h e^{A (h-s)} s ds N``: scalar closed form ``(e^{ah} - 1 - ah) / (a^2 h)``, A = 0: h/2."""
+    from tankcar_sim.simulation.discrete import ramp_input_matrix
+    h = 1e-3
+    for a in (-580.0, -3.0, 0.5):
+        want = (np.exp(a * h) - 1.0 - a * h) / (a * a * h)
+        assert ramp_input_matrix(np.array([[a]]), np.array([[2.0]]), h)[0, 0] == pytest.approx(2.0 * want, rel=1e-9)
+    np.testing.assert_allclose(ramp_input_matrix(np.zeros((2, 2)), np.eye(2), h), np.eye(2) * h / 2, rtol=1e-12)
+    # against quadrature on the oscillator
+    s = np.linspace(0.0, 0.01, 20001)
+    vals = np.array([expm(A1 * (0.01 - si)) @ N1 * si for si in s])[:, :, 0]
+    quad = np.trapezoid(vals, s, axis=0) / 0.01
+    np.testing.assert_allclose(ramp_input_matrix(A1, N1, 0.01)[:, 0], quad, rtol=1e-6, atol=1e-12)
+    with pytest.raises(DiscreteError, match='N'):
+        ramp_input_matrix(A1, np.zeros((3, 1)), h)
+
+
 def test_linear_term_converges_second_order_to_the_matrix_exponential():
     # f = -k q added to k q: exact motion expm((A + N k [1 0]) dt)^n (closed form).
     dt, k_extra, n = 0.01, 30.0, 100

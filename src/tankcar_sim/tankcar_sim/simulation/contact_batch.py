@@ -36,8 +36,8 @@ the step's matrices and kernels only, so the import goes one way.
 
 Agreement with the reference loop (``method='exact'``): rounding only
 (the documented bound of the batch engines, 1e-8 relative; measured
-~1e-13 on the paper scenario with flange contact,
-``tests/sim/test_sim_contact_batch.py``).
+4e-13 of the largest state and 6e-13 on the peaks over 6 s of the paper
+scenario with flange contact, ``tests/sim/test_sim_contact_batch.py``).
 """
 from __future__ import annotations
 
@@ -162,8 +162,8 @@ class ContactStepMatrices:
     Attributes:
         q: quantities (48); m: forces (8).
         x_rows, w_rows: ``R_x`` (q, n) and ``R_w`` (q, p) in compressed rows
-            ``(indptr, indices, coeffs)`` (their ~160 non-zeros each).
-        x_span: the states ``R_x`` reads, ``x[:x_span]`` (38).
+            ``(indptr, indices, coeffs)`` (160 and 176 non-zeros).
+        x_span: the states ``R_x`` reads, ``x[:x_span]`` (37).
         p0: (q,) ``r_0``.
         N12: (n, 2 m) ``[N_d  N_{2,d}]``; RxN2: (q, m) ``R_x N_{2,d}``.
     """

@@ -69,8 +69,9 @@ class NonlinearTerm(Protocol):
         input_matrix: ``N``, (n_states, m) continuous-time matrix mapping the
             term's ``m`` generalised forces into ``x_dot`` (for a force on a
             DOF: the inverse mass matrix column in the velocity rows).
-        substeps: sub-steps per plant step, int >= 1 (``f`` is held over
-            each sub-step of ``dt / substeps``).
+        substeps: sub-steps per plant step, int >= 1 (each sub-step of
+            ``dt / substeps`` is one ETD2RK step, module doc: ``f`` at its start
+            and at the predictor, interpolated linearly over it).
         name: optional; names the term in error messages (default: its class).
 
     Optional method ``advance_column(sub, x, held, w) -> x_next``: the

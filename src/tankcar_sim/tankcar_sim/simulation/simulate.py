@@ -77,7 +77,7 @@ from tankcar_sim.simulation.actuator import JackActuator, JackParams
 from tankcar_sim.simulation.contact_batch import (_W_BLOCK, ContactStepMatrices, _Car, _contact_outputs, _Kernel,
                                                   _LinearPart, track_quantities)
 from tankcar_sim.simulation.contact_batch import supports as supports_fast_nonlinear
-from tankcar_sim.simulation.discrete import DiscretePlant, step
+from tankcar_sim.simulation.discrete import DiscretePlant, step, term_name
 from tankcar_sim.simulation.loop import ClosedLoop, SimulationError, Trajectory, require_linear, run_loop
 from tankcar_sim.vehicle.outputs import OutputMap
 
@@ -834,8 +834,9 @@ def simulate_batch(plant: DiscretePlant, excitations, n_steps: int,
             ``OUTPUT_NAMES``; fewer is faster). Ignored without ``model``.
         method: ``'auto'``, ``'fast'`` or ``'exact'`` (:data:`BATCH_METHODS`). With the
             nonlinear contact ``'fast'`` is :mod:`tankcar_sim.simulation.contact_batch` (the
-            same step rearranged, exact to rounding); ``'auto'`` takes ``'fast'`` wherever
-            it is exact (static gains; a linear plant or the contact term).
+            same ETD2RK step compiled over the columns, exact to rounding; one sub-step
+            only); ``'auto'`` takes ``'fast'`` wherever it is exact (static gains; a linear
+            plant or the contact term with one sub-step).
         blas_threads: OpenBLAS threads while the batch runs (restored after;
             ``None`` = leave as is). One is fastest: the batch runs its own
             two threads, and BLAS threads on top only spin.
@@ -866,6 +867,11 @@ def simulate_batch(plant: DiscretePlant, excitations, n_steps: int,
         method = 'fast' if exact_fast and all(c.static_gain is not None for c in cars.values()) else 'exact'
     nonlinear_fast = method == 'fast' and supports_fast_nonlinear(plant)
     if method == 'fast':
+        term = getattr(plant, 'nonlinear', None)
+        if term is not None and not nonlinear_fast and hasattr(term, 'rows'):
+            raise SimulationError(f"simulate_batch(method='fast') is exact for the contact term "
+                                  f"{term_name(term)!r} with one sub-step only; this plant has "
+                                  f"{getattr(term, 'substeps', None)!r}: use method='exact' or 'auto'")
         # the nonlinear contact has its own fast engine (simulation.contact_batch): check the controllers only
         require_linear(None if nonlinear_fast else plant, list(cars.values()), "simulate_batch(method='fast')")
     n_real = len(excitations)
@@ -1210,6 +1216,10 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                     v = act._violation(S, b0, b1)
                     if v is not None:    # the reference loop recomputes the rows from v on
                         act.exact_next = act._exact(S, W, k0, v, b1)
+                        # the contact parts the kernel recorded hold for rows b0 .. v only
+                        # (row v keeps its state); later rows' outputs come from their states
+                        start, _, parts = source[car.name][-1]
+                        source[car.name][-1] = (start, v + 1, parts)
             views: dict[str, Any] = {}
             for car in models:
                 S = Ss[car.name]

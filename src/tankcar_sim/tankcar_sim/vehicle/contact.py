@@ -382,14 +382,15 @@ class WheelRailContact:
 class ColumnForceKernel:
     r"""The force of :meth:`WheelRailContact.force` from its affine quantities, into preallocated buffers.
 
-    The batch engine (:mod:`tankcar_sim.simulation.contact_batch`) predicts the
-    affine quantities ``z = R_x x + R_w w + r_0`` of every sub-step itself
+    For a caller that has the affine quantities ``z = R_x x + R_w w + r_0``
     (:attr:`WheelRailContact.rows`: blocks of :data:`_BLOCKS`, 8 wheels each)
-    as columns ``(48, n_cols)``; this evaluates ``f`` from them with the one
+    as columns ``(48, n_cols)``: this evaluates ``f`` from them with the one
     kernel of :meth:`WheelRailContact.force`
     (:func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`), so it is
-    that force bit for bit, without allocations (the step loop calls it once
-    per sub-step).
+    that force bit for bit, without allocations; :meth:`contact_state` turns
+    recorded force parts into the outputs' corrections (the fast batch engine,
+    :mod:`tankcar_sim.simulation.contact_batch`, calls the kernel itself in its
+    compiled loop and uses this for the outputs).
 
     Args:
         term: the contact term.

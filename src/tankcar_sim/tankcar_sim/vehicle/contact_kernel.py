@@ -26,9 +26,10 @@ single column, the offline and batch reference loops and the fast batch
 engine; compiled with numba (no fast-math: plain IEEE operations, the same
 per column whatever the batch width or the path; the affine products before
 it are BLAS's and may round differently for other widths). Why compiled: per
-column and sub-step this is ~150 floating-point operations, and as numpy
-calls on 8-element slabs it cost 50-80 us, 4 times per 1 ms plant step in
-the realtime plant node and ~15 calls per sub-step in the batch engine.
+column and force evaluation this is ~150 floating-point operations, and as
+numpy calls on 8-element slabs it cost 50-80 us, twice per 1 ms plant step
+(ETD2RK) in the realtime plant node; the fast batch engine calls it from its
+own compiled loop.
 """
 from __future__ import annotations
 

@@ -77,6 +77,9 @@ _KINDS: dict[str, tuple[Any, str]] = {
 #: Parameters whose value is a word from the entry's ``choices`` (kind ``choice``), not a number.
 CHOICE_PARAMS: dict[str, tuple[str, ...]] = {'contact': ('linear', 'nonlinear')}
 _PROVENANCE_FIELD = {'paper': 'source', 'assumption': 'reason', 'derived': 'formula'}
+#: Keys added after parameter files were in use: a file without one takes the paper preset's
+#: entry (its provenance text says so), so older files keep loading.
+LATER_PARAMS: tuple[str, ...] = ('contact_substeps',)
 _DERIVED = ('I_p', 'm_fixed', 'W_ext')
 
 
@@ -273,6 +276,16 @@ def read_param_table(path: str | Path | None = None) -> dict[str, dict[str, Any]
     unknown = [k for k in table if k not in PARAM_NAMES]
     if unknown:
         raise ParamsError(f'{where}: unknown parameter {unknown[0]!r}{_nearest(str(unknown[0]))}')
+    later = [k for k in LATER_PARAMS if k not in table]
+    if later and path is not None:     # a file from before these keys: the paper preset's entries
+        preset = read_param_table(None)
+        table = dict(table)
+        for key in later:
+            entry = dict(preset[key])
+            field = _PROVENANCE_FIELD[entry['provenance']]
+            entry[field] = (f'not in {where} (written before the key existed): the paper preset\'s '
+                            f'value. {entry[field]}')
+            table[key] = entry
     missing = [k for k in PARAM_NAMES if k not in table]
     if missing:
         raise ParamsError(f'{where}: missing parameter(s) {", ".join(missing)}')
