@@ -3,7 +3,7 @@
 Figures (``*_cpu_s``: process CPU seconds, all threads; the machine is shared,
 so the ratios measured here in one run are the meaningful numbers):
 
-* ``single_*``: one run of ``SPAN`` s of the paper scenario, passive car, the
+* ``single_*``: one run of ``SPAN`` s of the paper scenario (best of ``REPEATS``), passive car, the
   single-run reference loop (:func:`tankcar_sim.simulation.simulate.run_scenario`,
   outputs not computed): linear contact, nonlinear contact
   (the paper preset's ``contact_substeps`` ETD2RK sub-steps per 1 ms, ``substeps``),
@@ -85,7 +85,11 @@ def run() -> dict:
                  'realizations': REALIZATIONS}
     single = {}
     for contact, (sc, model, plant) in cases.items():
-        _, wall, cpu = _timed(lambda: run_scenario(sc, 'passive', model=model, plant=plant, outputs=False))
+        # best of REPEATS: the first run in a process may compile the contact kernel (numba, a few s
+        # when its cache is stale), which is not the run's cost
+        wall, cpu = min((_timed(lambda: run_scenario(sc, 'passive', model=model, plant=plant,
+                                                     outputs=False))[1:] for _ in range(REPEATS)),
+                        key=lambda t: t[1])
         single[contact] = cpu
         out[f'single_{contact}_s'] = round(wall, 3)
         out[f'single_{contact}_cpu_s'] = round(cpu, 3)
