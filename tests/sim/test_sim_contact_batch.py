@@ -95,9 +95,7 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
                      np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
     parts = np.empty((24, 2, R))
-    m, q = 8, 48
-    work = (np.empty((R, 44)), np.empty((R, 44)), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
-            np.empty((m, R)), np.empty((24, R)), np.empty((m, R)), np.empty((pred.x_span, R)), np.empty((q, R)))
+    work = pred.work_arrays(R, 44)
     advance_rows(S, 0, 2, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
                  term.saturation, parts, *work)
     assert pred.x_rows[1].size < 200 and pred.w_rows[1].size < 200     # the non-zeros only

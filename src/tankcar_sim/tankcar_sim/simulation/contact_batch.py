@@ -165,7 +165,7 @@ class ContactStepMatrices:
             ``(indptr, indices, coeffs)`` (160 and 176 non-zeros).
         x_span: the states ``R_x`` reads, ``x[:x_span]`` (37).
         p0: (q,) ``r_0``.
-        N12: (n, 2 m) ``[N_d  N_{2,d}]``; RxN2: (q, m) ``R_x N_{2,d}``.
+        Nd, Nd2: (n, m) the sub-step's ``N_d`` and ``N_{2,d}``; RxN2: (q, m) ``R_x N_{2,d}``.
     """
 
     def __init__(self, plant: Plant) -> None:
@@ -177,13 +177,14 @@ class ContactStepMatrices:
         term, sub = plant.nonlinear, plant.substep
         rows, r0 = term.rows
         n = plant.Ad.shape[0]
+        rx = np.asarray(rows[:, :n], dtype=float)
         self.q, self.m = rows.shape[0], sub.Nd.shape[1]
-        self.x_rows = _compressed(np.asarray(rows[:, :n], dtype=float))
+        self.x_rows = _compressed(rx)
         self.x_span = int(self.x_rows[1].max()) + 1 if self.x_rows[1].size else 1
         self.w_rows = _compressed(np.asarray(rows[:, n:], dtype=float))
         self.p0 = np.ascontiguousarray(r0, dtype=float)
-        self.N12 = np.hstack([sub.Nd, sub.Nd2])
-        self.RxN2 = np.ascontiguousarray(np.asarray(rows[:, :n], dtype=float) @ sub.Nd2)
+        self.Nd, self.Nd2 = sub.Nd, sub.Nd2
+        self.RxN2 = np.ascontiguousarray(rx @ sub.Nd2)
 
     def car(self, transition: np.ndarray) -> tuple[np.ndarray, ...]:
         """C-ordered ``(T^T, N^T, N_2^T, R_x N_2)`` of one car with state ``zeta`` (n_a,) = x or [x; jack force].
@@ -194,11 +195,24 @@ class ContactStepMatrices:
         Returns:
             ``T^T`` (n_a, n_a), the forces' effects ``N^T``, ``N_2^T`` (m, n_a) and ``R_x N_2`` (q, m).
         """
-        na, m = transition.shape[0], self.m
-        N = np.zeros((na, 2 * m))
-        N[:self.N12.shape[0]] = self.N12
-        return (np.ascontiguousarray(transition.T), np.ascontiguousarray(N[:, :m].T),
-                np.ascontiguousarray(N[:, m:].T), self.RxN2)
+        na, n = transition.shape[0], self.Nd.shape[0]
+
+        def padded_T(M: np.ndarray) -> np.ndarray:   # (m, n_a): no force on the jack states
+            out = np.zeros((self.m, na))
+            out[:, :n] = M.T
+            return out
+        return np.ascontiguousarray(transition.T), padded_T(self.Nd), padded_T(self.Nd2), self.RxN2
+
+    def work_arrays(self, n_cols: int, n_a: int) -> tuple[np.ndarray, ...]:
+        """Return the work arrays of :func:`advance_rows` for one car: ``lin, nf, zk, za, f0, fa, prt, e1, xt, dz``.
+
+        Args:
+            n_cols: columns ``R``; n_a: the car's state size.
+        """
+        q, m, R = self.q, self.m, n_cols
+        return (np.empty((R, n_a)), np.empty((R, n_a)), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
+                np.empty((m, R)), np.empty((3 * m, R)), np.empty((m, R)), np.empty((self.x_span, R)),
+                np.empty((q, R)))
 
 
 def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -219,12 +233,8 @@ class _Kernel:
 
     def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, rows: int) -> None:
         self.pred, self.cars, self.n_real, self.term = pred, cars, n_real, term
-        m, q, R = pred.m, pred.q, n_real
-        self.parts = [np.empty((3 * m, rows, R)) for _ in cars]
-        self.work = [(np.empty((R, car.mats[0].shape[0])), np.empty((R, car.mats[0].shape[0])),
-                      np.empty((q, R)), np.empty((q, R)), np.empty((m, R)), np.empty((m, R)),
-                      np.empty((3 * m, R)), np.empty((m, R)), np.empty((pred.x_span, R)), np.empty((q, R)))
-                     for car in cars]
+        self.parts = [np.empty((3 * pred.m, rows, n_real)) for _ in cars]
+        self.work = [pred.work_arrays(n_real, car.mats[0].shape[0]) for car in cars]
 
     def run(self, states: list[np.ndarray], U: np.ndarray, j0: int, i0: int, i1: int) -> None:
         """Advance ``states[c]`` rows ``i0 .. i1`` (row ``i + 1`` pre-filled with ``G_d w_i``).
