@@ -62,6 +62,11 @@ def _timed(fn):
     return out, time.perf_counter() - t0, time.process_time() - c0
 
 
+def _best(fn) -> tuple[float, float]:
+    """Return ``(wall, cpu)`` s of the run of ``fn`` with the least CPU time out of ``REPEATS``."""
+    return min((_timed(fn)[1:] for _ in range(REPEATS)), key=lambda t: t[1])
+
+
 def run() -> dict:
     """Measure and return the figures listed in the module docstring."""
     from tankcar_sim.control.design import design_gains
@@ -87,9 +92,7 @@ def run() -> dict:
     for contact, (sc, model, plant) in cases.items():
         # best of REPEATS: the first run in a process may compile the contact kernel (numba, a few s
         # when its cache is stale), which is not the run's cost
-        wall, cpu = min((_timed(lambda: run_scenario(sc, 'passive', model=model, plant=plant,
-                                                     outputs=False))[1:] for _ in range(REPEATS)),
-                        key=lambda t: t[1])
+        wall, cpu = _best(lambda: run_scenario(sc, 'passive', model=model, plant=plant, outputs=False))
         single[contact] = cpu
         out[f'single_{contact}_s'] = round(wall, 3)
         out[f'single_{contact}_cpu_s'] = round(cpu, 3)
@@ -105,10 +108,8 @@ def run() -> dict:
             # best of REPEATS: the first call of a size pays first-call costs (TRACK's plans, fresh pages
             # of the chunk buffers: glibc maps them anew until its mmap threshold has grown); a
             # Monte Carlo worker runs many batches in one process, so the warm figure is its cost
-            spans[span] = min((_timed(lambda: simulate_batch(plant, tb, scs.n_steps, K=K, jack_params=jack,
-                                                             model=model, quantities=QUANTITIES,
-                                                             method=method))[1:]
-                               for _ in range(REPEATS)), key=lambda t: t[1])
+            spans[span] = _best(lambda: simulate_batch(plant, tb, scs.n_steps, K=K, jack_params=jack, model=model,
+                                                       quantities=QUANTITIES, method=method))
         (_, c1), (w2, c2) = spans[SHORT_SPAN], spans[SPAN]
         per[label] = (c1 + (c2 - c1) * (full - SHORT_SPAN) / (SPAN - SHORT_SPAN)) / REALIZATIONS
         out[f'batch_{label}_s'] = round(w2, 3)
