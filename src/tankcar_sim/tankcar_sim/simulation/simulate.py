@@ -419,6 +419,17 @@ class TrackBatch:
         return paper_track_batch(self.speed, self.axle_offsets, self.seed, self.realizations,
                                  n_steps, dt, t0, **self.overrides)
 
+    def sample_step_major(self, n_steps: int, dt: float, t0: float = 0.0,
+                          out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`sample` as ``w`` (n_steps, R, 4, len(CHANNELS), 2), value then rate, into ``out`` if given.
+
+        The same numbers (TRACK's step-major fill); this layout is the batch
+        loop's, so no second pass reorders them.
+        """
+        from tankcar_track.presets import paper_track_batch_step_major
+        return paper_track_batch_step_major(self.speed, self.axle_offsets, self.seed, self.realizations,
+                                            n_steps, dt, t0, out=out, **self.overrides)
+
     @classmethod
     def from_scenario(cls, scenario, realizations: Sequence[int]) -> 'TrackBatch':
         """Return the realisations ``realizations`` of ``scenario``'s track (its seed and overrides)."""
@@ -444,10 +455,7 @@ def _batch_w_step_major(excitations, n: int, dt: float, k0: int,
     if out is None:
         out = np.empty((n, n_real, layout.N_DISTURBANCES))
     if isinstance(excitations, TrackBatch):
-        values, rates = excitations.sample(n, dt, t0=k0 * dt)   # (R, n, 4, 6)
-        view = out.reshape(n, n_real, layout.N_WHEELSETS, -1, 2)
-        view[..., 0] = np.swapaxes(values, 0, 1)
-        view[..., 1] = np.swapaxes(rates, 0, 1)
+        excitations.sample_step_major(n, dt, t0=k0 * dt, out=out.reshape(n, n_real, layout.N_WHEELSETS, -1, 2))
         return out
     for r, exc in enumerate(excitations):
         values, rates = exc.sample(n, dt, t0=k0 * dt)
