@@ -110,7 +110,7 @@ def test_results_do_not_depend_on_prefetch_or_blas_fallback(plant, gain, monkeyp
                 'outputs_decimated', 'final_state', 't_decimated'):
         assert np.array_equal(getattr(a, key), getattr(b, key)), key
     assert a.exact_steps == b.exact_steps
-    # numpy stand-in for the in-place BLAS call: same results to rounding
+    # numpy stand-in for the compiled in-place BLAS recursion: same results to rounding
     monkeypatch.setattr(sim, '_GEMM', sim._np_gemm)
     c = simulate_batch(plant, excs, N_STEPS, prefetch=True, **kwargs)
     np.testing.assert_allclose(c.x_decimated, a.x_decimated, rtol=0,
@@ -119,7 +119,7 @@ def test_results_do_not_depend_on_prefetch_or_blas_fallback(plant, gain, monkeyp
 
 def test_inplace_gemm_updates_the_buffer():
     gemm = sim._inplace_gemm()
-    assert gemm is not sim._np_gemm  # SciPy's dgemm works in place here
+    assert gemm is sim._blas_recur  # the compiled BLAS recursion works in place here
     rng = np.random.default_rng(2)
     M = rng.normal(size=(5, 5))
     S = rng.normal(size=(4, 3, 5))
@@ -258,3 +258,31 @@ def test_several_static_gain_cars_on_the_fast_path_equal_the_reference_loop(plan
                 np.abs(ref.u_applied).max(), rel=1e-10, abs=1e-12)
     with pytest.raises(SimulationError, match="'lqr' is given twice"):
         simulate_batch(plant, excs, 10, K=gain, jack_params=jp, controllers=('lqr', StaticGain(gain)))
+
+
+def test_compiled_recursion_equals_scipys_dgemm_wrapper_bit_for_bit():
+    # the same BLAS routine with the same arguments as SciPy's wrapper (the recursion before it)
+    from scipy.linalg.blas import dgemm
+    rng = np.random.default_rng(5)
+    MF = np.asfortranarray(rng.normal(size=(48, 48)) * 0.1)
+    S = rng.normal(size=(40, 25, 48))
+    expected = S.copy()
+    for i in range(39):
+        dgemm(1.0, MF, expected[i].T, 1.0, expected[i + 1].T, overwrite_c=1)
+    sim._blas_recur(MF, S, 0, 39)
+    assert np.array_equal(S, expected)
+
+
+def test_dgemm_update_accumulates_with_and_without_transposed_b():
+    from tankcar_sim.simulation import gemm
+    rng = np.random.default_rng(6)
+    A = np.asfortranarray(rng.normal(size=(7, 3)))     # m x k
+    B = np.asfortranarray(rng.normal(size=(3, 5)))     # k x n
+    Bt = np.asfortranarray(B.T.copy())                 # n x k, op(B) = B^T
+    C0 = np.asfortranarray(rng.normal(size=(7, 5)))
+    args = gemm.GemmArgs().tuple()
+    for trans_b, b, ldb in ((0, B, 3), (1, Bt, 5)):
+        C = C0.copy(order='F')
+        gemm.dgemm_update(gemm.DGEMM, trans_b, 7, 5, 3, A.ctypes.data, 7, b.ctypes.data, ldb, C.ctypes.data, 7,
+                          *args)
+        np.testing.assert_allclose(C, C0 + A @ B, rtol=1e-14, atol=1e-14)

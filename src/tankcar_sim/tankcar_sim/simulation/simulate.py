@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +78,7 @@ from tankcar_sim.simulation.actuator import JackActuator, JackParams
 from tankcar_sim.simulation.contact_batch import (_W_BLOCK, ContactStepMatrices, _Car, _contact_outputs, _Kernel,
                                                   _LinearPart, track_quantities)
 from tankcar_sim.simulation.contact_batch import supports as supports_fast_nonlinear
+from tankcar_sim.simulation import gemm as _blas
 from tankcar_sim.simulation.discrete import DiscretePlant, step, term_name
 from tankcar_sim.simulation.loop import ClosedLoop, SimulationError, Trajectory, require_linear, run_loop
 from tankcar_sim.vehicle.outputs import OutputMap
@@ -520,33 +522,53 @@ def _output_rows(selection: OutputSelection) -> tuple[np.ndarray, np.ndarray, np
     return Cx_T, selection.Du_T, np.vstack([Cx_T, np.zeros((layout.N_JACKS, Cx_T.shape[1]))])
 
 
-def _np_gemm(alpha: float, a: np.ndarray, b: np.ndarray, beta: float, c: np.ndarray,
-             overwrite_c: int = 1) -> np.ndarray:
-    """``c += a @ b`` in place (stand-in for BLAS ``dgemm`` with alpha = beta = 1)."""
-    c += a @ b
-    return c
+def _np_gemm(MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
+    """``S[i+1] += S[i] M^T`` for ``i = i0 .. i1-1`` with numpy (stand-in for the compiled BLAS recursion)."""
+    for i in range(i0, i1):
+        S[i + 1] += S[i] @ MF.T
+
+
+def _blas_recur(MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
+    """``S[i+1] += S[i] M^T`` by :func:`tankcar_sim.simulation.gemm.recur`: one compiled call for all steps."""
+    _blas.recur(_blas.DGEMM, MF.T, S, i0, i1, *_GEMM_ARGS.get())
+
+
+class _ThreadArgs(threading.local):
+    """Per-thread :class:`~tankcar_sim.simulation.gemm.GemmArgs` (the calls write their integer block)."""
+
+    args: Any = None
+
+    def get(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.args is None:
+            self.args = _blas.GemmArgs().tuple()
+        return self.args
+
+
+_GEMM_ARGS = _ThreadArgs()
 
 
 def _inplace_gemm() -> Any:
-    """BLAS ``dgemm`` (``c = a b + c`` in place, one call) if it really works in place, else numpy.
+    """Return the recursion ``S[i+1] += S[i] M^T`` of the fast engines: compiled BLAS ``dgemm``, else numpy.
 
-    The fast recursion calls it once per step and car; SciPy's wrapper then
-    costs one call instead of numpy's matmul plus add. Checked once, because
-    a wrapper that silently copied ``c`` would lose the update.
+    The fast recursion runs one product per step and car; a compiled loop
+    over SciPy's BLAS routine (:mod:`tankcar_sim.simulation.gemm`) costs one
+    Python call per block instead of one per step (the same routine and
+    arguments as SciPy's ``dgemm`` wrapper: the same bits). Checked once on a
+    small case, because a call that silently missed the buffer would lose
+    the update.
     """
     global _GEMM
     if _GEMM is None:
-        gemm: Any = _np_gemm
+        recur: Any = _np_gemm
         try:
-            from scipy.linalg.blas import dgemm
-            a = np.asfortranarray(np.arange(1.0, 5.0).reshape(2, 2))
+            M = np.arange(1.0, 5.0).reshape(2, 2)
             s = np.ones((2, 3, 2))
-            dgemm(1.0, a, s[0].T, 1.0, s[1].T, overwrite_c=1)
-            if np.array_equal(s[1].T, 1.0 + a @ np.ones((2, 3))):
-                gemm = dgemm
-        except Exception:  # pragma: no cover - any SciPy trouble: numpy path
+            _blas_recur(np.asfortranarray(M), s, 0, 1)
+            if np.array_equal(s[1], 1.0 + np.ones((3, 2)) @ M.T):
+                recur = _blas_recur
+        except Exception:  # pragma: no cover - any BLAS or numba trouble: numpy path
             pass
-        _GEMM = gemm
+        _GEMM = recur
     return _GEMM
 
 
@@ -554,10 +576,9 @@ def _recur(gemm: Any, MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
     r"""``S[i+1] += S[i] M^T`` for ``i = i0 .. i1-1`` in place (rows pre-filled with the inputs).
 
     ``MF`` is ``M`` in Fortran order; ``S[i].T`` is then the Fortran-ordered
-    (n, columns) operand BLAS wants, so no copy is made.
+    (n, columns) operand BLAS wants, so no copy is made. ``gemm``: :func:`_inplace_gemm`.
     """
-    for i in range(i0, i1):
-        gemm(1.0, MF, S[i].T, 1.0, S[i + 1].T, overwrite_c=1)
+    gemm(MF, S, i0, i1)
 
 
 class _PeakStats:
