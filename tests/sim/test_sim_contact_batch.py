@@ -61,6 +61,12 @@ def test_column_kernel_is_the_force_bit_for_bit(paper, saturation, flange):
     assert np.array_equal(p, st.flange_force)
     assert np.array_equal(dy, st.wheel_lateral)
     np.testing.assert_allclose(dq, st.wheel_load, rtol=1e-13, atol=1e-9)
+    # the compiled corrections are the kernel's sums in numpy, bit for bit (also on a strided view)
+    lateral = ((parts[:4] + parts[4:8]) - parts[16:20]) + parts[20:]
+    assert np.array_equal(dq, np.concatenate([-term.transfer * lateral, term.transfer * lateral]))
+    assert np.array_equal(dy, np.concatenate([-parts[:4], parts[4:8]]) + parts[16:])
+    view = np.stack([parts, parts], axis=1)[:, 1]
+    assert np.array_equal(kernel.contact_state(view)[1], dq)
 
 
 def test_saturation_branches_are_covered(paper):
@@ -95,7 +101,7 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
                      np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
     parts = np.empty((24, 2, R))
-    work = pred.work_arrays(R, 44)
+    work = pred.work_arrays(R)
     advance_rows(S, 0, 2, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
                  term.saturation, parts, *work)
     assert pred.x_rows[1].size < 200 and pred.w_rows[1].size < 200     # the non-zeros only

@@ -48,6 +48,7 @@ import numpy as np
 from numba import njit
 
 from tankcar_sim.simulation.discrete import Plant, term_name
+from tankcar_sim.simulation.gemm import DGEMM, GemmArgs, dgemm_update
 from tankcar_sim.simulation.loop import SimulationError
 from tankcar_sim.vehicle.contact_kernel import wheel_rail_forces
 
@@ -100,12 +101,13 @@ def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: 
 
 @njit(cache=True, nogil=True)
 def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, mu_transfer, flange,
-                 saturation, parts, lin, nf, zk, za, f0, fa, prt, e1, xt, dz):  # pragma: no cover - compiled
+                 saturation, parts, fn, flags, ints, ones, zk, za, f0, fa, prt, e1, xt):  # pragma: no cover
     r"""Advance one car's rows ``i0 .. i1`` by the ETD2RK step (module doc), all columns.
 
     ``n_a`` is the car's state size, ``q`` quantities, ``m`` forces, ``R`` columns;
     all arrays C order. The quantities at the sample are computed from the
     state at ``i0`` and carried after: ``z_{k+1} = z_a - U_k + U_{k+1} + R_x N_2 (f_a - f_k)``.
+    The products accumulate in place by BLAS ``dgemm`` (:mod:`tankcar_sim.simulation.gemm`).
 
     Args:
         S: (rows, R, n_a) the car's states, row ``i + 1`` pre-filled with ``G_d w_i``.
@@ -116,12 +118,17 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, 
         mu_transfer, flange, saturation: as
             :func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`.
         parts: (24, rows, R) receives the force parts at each sample (the outputs' contact terms).
-        lin, nf, zk, za, f0, fa, prt, e1, xt, dz: work arrays (R, n_a), (R, n_a), (q, R), (q, R),
-            (m, R), (m, R), (24, R), (8, R), (max index of ``R_x`` + 1, R), (q, R).
+        fn, flags, ints, ones: :data:`~tankcar_sim.simulation.gemm.DGEMM` and
+            :meth:`~tankcar_sim.simulation.gemm.GemmArgs.tuple`.
+        zk, za, f0, fa, prt, e1, xt: work arrays (q, R), (q, R), (m, R), (m, R), (24, R), (8, R),
+            (max index of ``R_x`` + 1, R).
     """
     R = S.shape[1]
     na = S.shape[2]
     q = zk.shape[0]
+    m = f0.shape[0]
+    at, n1, n2, rxn2 = AT.ctypes.data, N1T.ctypes.data, N2T.ctypes.data, RxN2.ctypes.data
+    pf, pa, pz = f0.ctypes.data, fa.ctypes.data, zk.ctypes.data
     _sparse_rows(S[i0], indptr, indices, coeffs, U[i0 - j0], xt, zk)
     for i in range(i0, i1):
         x, nxt, u = S[i], S[i + 1], U[i - j0]
@@ -129,24 +136,20 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, 
         for r in range(prt.shape[0]):       # the force parts at the sample, for the outputs
             for c in range(R):
                 parts[r, i, c] = prt[r, c]
-        np.dot(x, AT, lin)
-        np.dot(f0.T, N1T, nf)
-        for c in range(R):                  # the predictor a, in row i + 1
-            for r in range(na):
-                nxt[c, r] += lin[c, r] + nf[c, r]
+        # the predictor a in row i + 1: nxt^T += T x^T + N f_k (column-major: nxt^T is n_a x R)
+        px = nxt.ctypes.data
+        dgemm_update(fn, 0, na, R, na, at, na, x.ctypes.data, na, px, na, flags, ints, ones)
+        dgemm_update(fn, 1, na, R, m, n1, na, pf, R, px, na, flags, ints, ones)
         _sparse_rows(nxt, indptr, indices, coeffs, u, xt, za)
         wheel_rail_forces(za, mu_transfer, flange, saturation, fa, prt, e1)    # f_a
         fa -= f0
-        np.dot(fa.T, N2T, nf)
-        for c in range(R):
-            for r in range(na):
-                nxt[c, r] += nf[c, r]
-        if i + 1 < i1:                      # z_{k+1}
-            np.dot(RxN2, fa, dz)
+        dgemm_update(fn, 1, na, R, m, n2, na, pa, R, px, na, flags, ints, ones)   # + N_2 (f_a - f_k)
+        if i + 1 < i1:                      # z_{k+1}: z^T (R x q) += (f_a - f_k)^T (R_x N_2)^T
             un = U[i + 1 - j0]
             for r in range(q):
                 for c in range(R):
-                    zk[r, c] = ((za[r, c] - u[r, c]) + un[r, c]) + dz[r, c]
+                    zk[r, c] = (za[r, c] - u[r, c]) + un[r, c]
+            dgemm_update(fn, 0, R, q, m, pa, R, rxn2, m, pz, R, flags, ints, ones)
 
 
 class ContactStepMatrices:
@@ -203,16 +206,17 @@ class ContactStepMatrices:
             return out
         return np.ascontiguousarray(transition.T), padded_T(self.Nd), padded_T(self.Nd2), self.RxN2
 
-    def work_arrays(self, n_cols: int, n_a: int) -> tuple[np.ndarray, ...]:
-        """Return the work arrays of :func:`advance_rows` for one car: ``lin, nf, zk, za, f0, fa, prt, e1, xt, dz``.
+    def work_arrays(self, n_cols: int) -> tuple[Any, ...]:
+        """Return the trailing arguments of :func:`advance_rows` for one car.
+
+        ``fn, flags, ints, ones`` (BLAS) and the work arrays ``zk, za, f0, fa, prt, e1, xt``.
 
         Args:
-            n_cols: columns ``R``; n_a: the car's state size.
+            n_cols: columns ``R``.
         """
         q, m, R = self.q, self.m, n_cols
-        return (np.empty((R, n_a)), np.empty((R, n_a)), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
-                np.empty((m, R)), np.empty((3 * m, R)), np.empty((m, R)), np.empty((self.x_span, R)),
-                np.empty((q, R)))
+        return (DGEMM, *GemmArgs().tuple(), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
+                np.empty((m, R)), np.empty((3 * m, R)), np.empty((m, R)), np.empty((self.x_span, R)))
 
 
 def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -234,7 +238,7 @@ class _Kernel:
     def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, rows: int) -> None:
         self.pred, self.cars, self.n_real, self.term = pred, cars, n_real, term
         self.parts = [np.empty((3 * pred.m, rows, n_real)) for _ in cars]
-        self.work = [pred.work_arrays(n_real, car.mats[0].shape[0]) for car in cars]
+        self.work = [pred.work_arrays(n_real) for _ in cars]
 
     def run(self, states: list[np.ndarray], U: np.ndarray, j0: int, i0: int, i1: int) -> None:
         """Advance ``states[c]`` rows ``i0 .. i1`` (row ``i + 1`` pre-filled with ``G_d w_i``).

@@ -1191,7 +1191,9 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
             models.append(_Car(c, pred.car(np.ascontiguousarray(act.AclF)), act))
     width = {car.name: nx + (nu if car.active is not None else 0) for car in models}
     m_max = min(chunk, n_samples)
-    buf = {car.name: np.empty((m_max + 1, n_real, width[car.name])) for car in models}
+    # the last passive car advances in the chunk's G_d W in place (as in _run_fast); any other gets a buffer
+    in_place = [car.name for car in models if car.active is None][-1:]
+    buf = {car.name: np.empty((m_max + 1, n_real, width[car.name])) for car in models if car.name not in in_place}
     last = {car.name: np.zeros((n_real, width[car.name])) for car in models}
     kernels: dict[tuple[str, ...], _Kernel] = {}
     if selection is not None:
@@ -1213,12 +1215,15 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                     last[car.name][:, :nx] = x0
             Ss = {}
             source: dict[str, list] = {car.name: [] for car in models}   # rows with recorded contact parts
-            for car in models:
-                S = buf[car.name][:m + 1]
+            for car in models:     # before any car advances: the in-place car overwrites GW
+                if car.name in in_place:
+                    S = GW
+                else:
+                    S = buf[car.name][:m + 1]
+                    S[1:, :, :nx] = GW[1:m + 1]
+                    if car.active is not None:
+                        S[1:, :, nx:] = 0.0
                 S[0] = last[car.name]
-                S[1:, :, :nx] = GW[1:m + 1]
-                if car.active is not None:
-                    S[1:, :, nx:] = 0.0
                 Ss[car.name] = S
             for b0 in range(0, m, _FAST_BLOCK):
                 b1 = min(b0 + _FAST_BLOCK, m)

@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankcar_sim.vehicle import layout
-from tankcar_sim.vehicle.contact_kernel import TINY as _TINY, advance_column, combine_forces, wheel_rail_forces
+from tankcar_sim.vehicle.contact_kernel import TINY as _TINY, advance_column, contact_corrections, wheel_rail_forces
 from tankcar_sim.vehicle.params import CHOICE_PARAMS
 
 __all__ = ['ContactError', 'CONTACT_MODELS', 'DEFAULT_SUBSTEPS', 'FORCE_NAMES', 'WHEEL_NAMES',
@@ -429,11 +429,10 @@ class ColumnForceKernel:
         The formulas of :meth:`WheelRailContact.evaluate` (:class:`ContactState`),
         from the parts a call of this kernel recorded.
         """
-        t, n, n8 = self.term, layout.N_WHEELSETS, 2 * layout.N_WHEELSETS
-        flange, dfy = parts[2 * n8:], parts[:n8]
-        dy = np.concatenate([-dfy[:n], dfy[n:]]) + flange
-        dq = t.transfer * combine_forces(parts)[:n]
-        return dy, np.concatenate([-dq, dq]), flange
+        shape = (2 * layout.N_WHEELSETS, parts.shape[1])
+        dy, dq, flange = np.empty(shape), np.empty(shape), np.empty(shape)
+        contact_corrections(parts, self.term.transfer, dy, dq, flange)
+        return dy, dq, flange
 
 
 def contact_term(model, substeps: int | None = None) -> WheelRailContact | None:

@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['TINY', 'wheel_rail_forces', 'combine_forces', 'advance_column']
+__all__ = ['TINY', 'wheel_rail_forces', 'contact_corrections', 'advance_column']
 
 #: Force (N) below which a friction limit or a creep force counts as zero (avoids 0/0).
 TINY = 1e-9
@@ -106,15 +106,33 @@ def wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1):  # prag
             f[_N + j, c] = parts[_N8 + j, c] + parts[_N8 + _N + j, c]
 
 
-def combine_forces(parts: np.ndarray) -> np.ndarray:
-    """Return the generalized forces (8, c) of recorded ``parts`` (24, c): the kernel's last sums, in numpy.
+@njit(cache=True, nogil=True)
+def contact_corrections(parts, transfer, wheel_lateral, wheel_load, flange_force):  # pragma: no cover - compiled
+    r"""Write the outputs' corrections per wheel (8, c) from recorded ``parts`` (24, c) of :func:`wheel_rail_forces`.
 
-    The same operations in the same order as :func:`wheel_rail_forces`, so
-    equal to its ``f`` bit for bit.
+    .. math::
+        \Delta Y_{L,j} = -\Delta F_{y,L} + P_L, \quad \Delta Y_{R,j} = \Delta F_{y,R} + P_R, \qquad
+        \Delta Q_{R,j} = -\Delta Q_{L,j} = \frac{r_0}{2a} \Delta F_{y,j}
+
+    with ``Delta F_{y,j}`` the kernel's generalized lateral force (the same
+    sums in the same order) and ``transfer = r_0 / (2 a)``: the
+    ``wheel_lateral``, ``wheel_load`` and ``flange_force`` of
+    :class:`tankcar_sim.vehicle.contact.ContactState`, in one pass without
+    temporaries (the fast batch engine's outputs).
     """
-    n, n8 = _N, _N8
-    lateral = ((parts[:n] + parts[n:n8]) - parts[2 * n8:2 * n8 + n]) + parts[2 * n8 + n:]
-    return np.concatenate([lateral, parts[n8:n8 + n] + parts[n8 + n:2 * n8]])
+    cols = parts.shape[1]
+    for i in range(_N8):
+        for c in range(cols):
+            p = parts[2 * _N8 + i, c]
+            d = parts[i, c]
+            flange_force[i, c] = p
+            wheel_lateral[i, c] = (-d if i < _N else d) + p
+    for j in range(_N):
+        for c in range(cols):
+            dq = transfer * (((parts[j, c] + parts[_N + j, c]) - parts[2 * _N8 + j, c])
+                             + parts[2 * _N8 + _N + j, c])
+            wheel_load[j, c] = -dq
+            wheel_load[_N + j, c] = dq
 
 
 @njit(cache=True, nogil=True)
