@@ -122,3 +122,36 @@ def test_wrong_command_shape_and_dt_rejected(tmp_path):
                    'rate_limit: {value: 1, unit: N/s}\nforce_limit: {value: 1, unit: N}\n')
     with pytest.raises(ActuatorError, match="'ms'"):
         load_jack_params(bad)
+
+
+def _numpy_first_limit_step(Z, i0, i1, col0, max_delta, force_limit):
+    F = Z[i0:i1 + 1, :, col0:]
+    ok = np.isfinite(F[1:]) & (np.abs(F[1:] - F[:-1]) <= max_delta) & (np.abs(F[1:]) <= force_limit)
+    bad = ~ok.all(axis=(1, 2))
+    return i0 + int(np.argmax(bad)) if bad.any() else -1
+
+
+@pytest.mark.parametrize('case', ['none', 'rate', 'force', 'nan', 'inf', 'unlimited_inf', 'first', 'last'])
+def test_first_limit_step_is_the_numpy_scan(case):
+    from tankcar_sim.simulation.actuator import first_limit_step
+    rng = np.random.default_rng(11)
+    Z = rng.normal(size=(40, 5, 48))
+    Z[..., 44:] = np.cumsum(rng.uniform(-1.0, 1.0, size=(40, 5, 4)), axis=0)   # steps of at most 1
+    limits = (1.0, 30.0)
+    where = {'rate': 17, 'force': 33, 'nan': 9, 'inf': 30, 'unlimited_inf': 12, 'first': 4, 'last': 35}.get(case)
+    if case == 'rate':
+        Z[where + 1:, 2, 45] += 1.5
+    elif case == 'force':
+        Z[:, 4, 47] = 0.9 * np.arange(40)      # within the rate limit, above 30 from row 34
+    elif case in ('nan', 'inf', 'unlimited_inf'):
+        Z[where + 1, 1, 44] = np.nan if case == 'nan' else np.inf
+        if case == 'unlimited_inf':
+            limits = (np.inf, np.inf)
+    elif case in ('first', 'last'):
+        Z[where + 1, 0, 46] += 5.0
+    i0, i1 = 4, 36
+    got = first_limit_step(Z, i0, i1, 44, *limits)
+    assert got == _numpy_first_limit_step(Z, i0, i1, 44, *limits)
+    assert (got == -1) == (case == 'none')
+    if case != 'none':
+        assert got == where

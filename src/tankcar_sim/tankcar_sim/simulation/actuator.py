@@ -31,10 +31,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from tankcar_sim.configfile import read_config
 
-__all__ = ['ActuatorError', 'JackParams', 'load_jack_params', 'JackActuator']
+__all__ = ['ActuatorError', 'JackParams', 'load_jack_params', 'JackActuator', 'first_limit_step']
 
 
 class ActuatorError(ValueError):
@@ -195,3 +196,31 @@ class JackActuator:
             f = np.minimum(np.maximum(f, -self.params.force_limit), self.params.force_limit)
         self._force = f
         return f.copy()
+
+
+@njit(cache=True, nogil=True)
+def first_limit_step(Z, i0, i1, col0, max_delta, force_limit):  # pragma: no cover - compiled
+    r"""Return the first step ``i`` in ``i0 .. i1-1`` whose jack force breaks a limit, else -1.
+
+    With ``F_i = Z[i, :, col0:]`` (the force applied over step ``i - 1``), step
+    ``i`` breaks a limit where for some column and jack
+    :math:`|F_{i+1} - F_i| \le \Delta F_{max}` or :math:`|F_{i+1}| \le F_{max}`
+    fails or :math:`F_{i+1}` is not finite (comparisons with NaN fail, and
+    ``inf`` is caught where a limit is ``inf`` too). One pass, no temporaries:
+    the fast engines scan every block of 256 steps.
+
+    Args:
+        Z: (rows, R, col0 + 4) the augmented states.
+        i0, i1: the steps.
+        col0: the first force column.
+        max_delta, force_limit: the limits (N per step, N; ``inf`` when unlimited).
+    """
+    R, width = Z.shape[1], Z.shape[2]
+    for i in range(i0, i1):
+        prev, cur = Z[i], Z[i + 1]
+        for c in range(R):
+            for j in range(col0, width):
+                f = cur[c, j]
+                if not (np.isfinite(f) and abs(f - prev[c, j]) <= max_delta and abs(f) <= force_limit):
+                    return i
+    return -1

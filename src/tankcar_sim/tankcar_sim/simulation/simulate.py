@@ -74,7 +74,7 @@ from tankcar_lqr.controllers import Controller, Passive, StaticGain
 
 from tankcar_ros import blas
 from tankcar_sim.vehicle import layout
-from tankcar_sim.simulation.actuator import JackActuator, JackParams
+from tankcar_sim.simulation.actuator import JackActuator, JackParams, first_limit_step
 from tankcar_sim.simulation.contact_batch import (_W_BLOCK, ContactStepMatrices, _Car, _contact_outputs, _Kernel,
                                                   _LinearPart, track_quantities)
 from tankcar_sim.simulation.contact_batch import supports as supports_fast_nonlinear
@@ -694,12 +694,9 @@ class _ActiveCar:
 
     def _violation(self, Z: np.ndarray, i0: int, i1: int, margin: float = 0.0) -> int | None:
         """First step in ``i0 .. i1-1`` whose force breaks a limit (or is not finite), else None."""
-        F = Z[i0:i1 + 1, :, layout.N_STATES:]
-        ok = np.isfinite(F[1:])   # also where a limit is inf: |inf| <= inf would pass
-        ok &= np.abs(F[1:] - F[:-1]) <= self.max_delta * (1.0 - margin)
-        ok &= np.abs(F[1:]) <= self.force_limit * (1.0 - margin)
-        bad = ~ok.all(axis=(1, 2))
-        return i0 + int(np.argmax(bad)) if bad.any() else None
+        s = first_limit_step(Z, i0, i1, layout.N_STATES, self.max_delta * (1.0 - margin),
+                             self.force_limit * (1.0 - margin))
+        return None if s < 0 else int(s)
 
     def _exact(self, Z: np.ndarray, W: np.ndarray, k0: int, i0: int, i1: int) -> bool:
         """Run the reference loop for chunk rows ``i0 .. i1-1`` (samples ``k0 + i``); True if a limit clipped."""
