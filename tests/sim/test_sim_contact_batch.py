@@ -98,14 +98,13 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
     S[2] = (plant.Bd @ u + plant.Gd @ w2).T
     U = np.empty((2, 48, R))
     track_quantities(np.ascontiguousarray(np.stack([w.T, w2.T])), 0, 2, *pred.w_rows,
-                     np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((pred.w_rows[0].size, R)))
+                     np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
     parts = np.empty((24, 2, R))
     work = pred.work_arrays(R)
     advance_rows(S, 0, 2, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
                  term.saturation, parts, *work)
-    assert pred.x_rows[3].size < 200 and pred.w_rows[3].size < 200     # the non-zeros only
-    assert pred.x_rows[0].size < 30            # the states the quantities read, gathered
+    assert pred.x_rows[1].size < 200 and pred.w_rows[1].size < 200     # the non-zeros only
     assert np.max(np.abs(S[1].T - ref)) <= 1e-12 * np.max(np.abs(ref))
     # the second step starts from the carried quantities
     assert np.max(np.abs(S[2].T - ref2)) <= 1e-12 * np.max(np.abs(ref2))

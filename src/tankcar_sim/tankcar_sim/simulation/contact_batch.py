@@ -66,49 +66,41 @@ def supports(plant: Plant) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def _sparse_rows(X, read, indptr, local, coeffs, base, xt, z):  # pragma: no cover - compiled
-    """Write ``z[r, c] = base[r, c] + sum_p coeffs[p] X[c, read[local[p]]]`` over row ``r``'s entries.
+def _sparse_rows(X, indptr, indices, coeffs, base, xt, z):  # pragma: no cover - compiled
+    """Write ``z[r, c] = base[r, c] + sum_p coeffs[p] X[c, indices[p]]`` over row ``r``'s entries.
 
-    The entries ``X[c, read[j]]`` (R, n) the rows read are first gathered into
-    ``xt[j, c]`` (len(read), R), so the sums run along contiguous columns;
-    summed in entry order after ``base``.
+    ``X`` (R, n) is first transposed into ``xt`` (>= max index + 1, R), so the
+    sums run along contiguous columns.
     """
     R = X.shape[0]
     for c in range(R):
-        xc = X[c]
-        for j in range(read.shape[0]):
-            xt[j, c] = xc[read[j]]
+        for k in range(xt.shape[0]):
+            xt[k, c] = X[c, k]
     for r in range(z.shape[0]):
-        zr, br = z[r], base[r]
-        p0, p1 = indptr[r], indptr[r + 1]
-        if p0 == p1:
-            for c in range(R):
-                zr[c] = br[c]
-            continue
-        a, xk = coeffs[p0], xt[local[p0]]
         for c in range(R):
-            zr[c] = br[c] + a * xk[c]
-        for p in range(p0 + 1, p1):
-            a, xk = coeffs[p], xt[local[p]]
+            z[r, c] = base[r, c]
+        for p in range(indptr[r], indptr[r + 1]):
+            k = indices[p]
+            a = coeffs[p]
             for c in range(R):
-                zr[c] += a * xk[c]
+                z[r, c] += a * xt[k, c]
 
 
 @njit(cache=True, nogil=True)
-def track_quantities(W, j0, j1, read, indptr, local, coeffs, r0, U, wt):  # pragma: no cover - compiled
+def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: no cover - compiled
     """Write the ``w`` parts ``U[k] = R_w w_{j0+k} + r_0`` (q, R) of steps ``j0 .. j1``.
 
     Args:
-        W: (steps, R, p) the excitation rows; ``read, indptr, local, coeffs``: ``R_w`` in
-            compressed rows (:func:`_compressed`); r0: (q, R) ``r_0`` in every column;
-            U: (>= j1 - j0, q, R) receives the parts; wt: (len(read), R) work.
+        W: (steps, R, p) the excitation rows; ``indptr, indices, coeffs``: ``R_w`` in
+            compressed rows; r0: (q, R) ``r_0`` in every column; U: (>= j1 - j0, q, R)
+            receives the parts; wt: (p, R) work.
     """
     for k in range(j1 - j0):
-        _sparse_rows(W[j0 + k], read, indptr, local, coeffs, r0, wt, U[k])
+        _sparse_rows(W[j0 + k], indptr, indices, coeffs, r0, wt, U[k])
 
 
 @njit(cache=True, nogil=True)
-def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, read, indptr, local, coeffs, mu_transfer, flange,
+def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, mu_transfer, flange,
                  saturation, parts, fn, flags, ints, ones, zk, za, f0, fa, prt, e1, xt):  # pragma: no cover
     r"""Advance one car's rows ``i0 .. i1`` by the ETD2RK step (module doc), all columns.
 
@@ -122,14 +114,14 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, read, indptr, local, coef
         i0, i1: the rows to advance.
         U: (block, q, R) ``R_w w_i + r_0`` at ``[i - j0]`` (:func:`track_quantities`).
         AT, N1T, N2T: (n_a, n_a), (m, n_a), (m, n_a) ``T^T``, ``N^T``, ``N_2^T``; RxN2: (q, m) ``R_x N_2``.
-        read, indptr, local, coeffs: ``R_x`` in compressed rows (:func:`_compressed`).
+        indptr, indices, coeffs: ``R_x`` in compressed rows.
         mu_transfer, flange, saturation: as
             :func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`.
         parts: (24, rows, R) receives the force parts at each sample (the outputs' contact terms).
         fn, flags, ints, ones: :data:`~tankcar_sim.simulation.gemm.DGEMM` and
             :meth:`~tankcar_sim.simulation.gemm.GemmArgs.tuple`.
         zk, za, f0, fa, prt, e1, xt: work arrays (q, R), (q, R), (m, R), (m, R), (24, R), (8, R),
-            (states ``R_x`` reads, R).
+            (max index of ``R_x`` + 1, R).
     """
     R = S.shape[1]
     na = S.shape[2]
@@ -137,7 +129,7 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, read, indptr, local, coef
     m = f0.shape[0]
     at, n1, n2, rxn2 = AT.ctypes.data, N1T.ctypes.data, N2T.ctypes.data, RxN2.ctypes.data
     pf, pa, pz = f0.ctypes.data, fa.ctypes.data, zk.ctypes.data
-    _sparse_rows(S[i0], read, indptr, local, coeffs, U[i0 - j0], xt, zk)
+    _sparse_rows(S[i0], indptr, indices, coeffs, U[i0 - j0], xt, zk)
     for i in range(i0, i1):
         x, nxt, u = S[i], S[i + 1], U[i - j0]
         wheel_rail_forces(zk, mu_transfer, flange, saturation, f0, prt, e1)    # f_k
@@ -148,7 +140,7 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, read, indptr, local, coef
         px = nxt.ctypes.data
         dgemm_update(fn, 0, na, R, na, at, na, x.ctypes.data, na, px, na, flags, ints, ones)
         dgemm_update(fn, 1, na, R, m, n1, na, pf, R, px, na, flags, ints, ones)
-        _sparse_rows(nxt, read, indptr, local, coeffs, u, xt, za)
+        _sparse_rows(nxt, indptr, indices, coeffs, u, xt, za)
         wheel_rail_forces(za, mu_transfer, flange, saturation, fa, prt, e1)    # f_a
         fa -= f0
         dgemm_update(fn, 1, na, R, m, n2, na, pa, R, px, na, flags, ints, ones)   # + N_2 (f_a - f_k)
@@ -173,8 +165,8 @@ class ContactStepMatrices:
     Attributes:
         q: quantities (48); m: forces (8).
         x_rows, w_rows: ``R_x`` (q, n) and ``R_w`` (q, p) in compressed rows
-            ``(read, indptr, local, coeffs)`` (:func:`_compressed`; 160 and 176 non-zeros,
-            reading 24 states and 36 excitation channels).
+            ``(indptr, indices, coeffs)`` (160 and 176 non-zeros).
+        x_span: the states ``R_x`` reads, ``x[:x_span]`` (37).
         p0: (q,) ``r_0``.
         Nd, Nd2: (n, m) the sub-step's ``N_d`` and ``N_{2,d}``; RxN2: (q, m) ``R_x N_{2,d}``.
     """
@@ -191,6 +183,7 @@ class ContactStepMatrices:
         rx = np.asarray(rows[:, :n], dtype=float)
         self.q, self.m = rows.shape[0], sub.Nd.shape[1]
         self.x_rows = _compressed(rx)
+        self.x_span = int(self.x_rows[1].max()) + 1 if self.x_rows[1].size else 1
         self.w_rows = _compressed(np.asarray(rows[:, n:], dtype=float))
         self.p0 = np.ascontiguousarray(r0, dtype=float)
         self.Nd, self.Nd2 = sub.Nd, sub.Nd2
@@ -223,21 +216,15 @@ class ContactStepMatrices:
         """
         q, m, R = self.q, self.m, n_cols
         return (DGEMM, *GemmArgs().tuple(), np.empty((q, R)), np.empty((q, R)), np.empty((m, R)),
-                np.empty((m, R)), np.empty((3 * m, R)), np.empty((m, R)), np.empty((self.x_rows[0].size, R)))
+                np.empty((m, R)), np.empty((3 * m, R)), np.empty((m, R)), np.empty((self.x_span, R)))
 
 
-def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``M`` in compressed rows over the columns it reads: ``(read, indptr, local, coeffs)``.
-
-    ``read``: the columns with a non-zero (ascending); row ``r``'s entries are
-    ``coeffs[indptr[r]:indptr[r+1]]`` at columns ``read[local[...]]``, in column order.
-    """
+def _compressed(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``M`` in compressed rows: ``(indptr, indices, coeffs)``, the non-zeros of each row in column order."""
     nz = [np.flatnonzero(row) for row in M]
-    read = np.flatnonzero(np.any(M != 0, axis=0)).astype(np.int64)
     indptr = np.concatenate([[0], np.cumsum([len(k) for k in nz])]).astype(np.int64)
-    cols = np.concatenate(nz).astype(np.int64) if nz else np.zeros(0, np.int64)
-    return (read, indptr, np.searchsorted(read, cols).astype(np.int64),
-            np.ascontiguousarray(np.concatenate([row[k] for row, k in zip(M, nz)]) if nz else np.zeros(0)))
+    indices = np.concatenate(nz).astype(np.int64) if nz else np.zeros(0, np.int64)
+    return indptr, indices, np.ascontiguousarray(np.concatenate([row[k] for row, k in zip(M, nz)]))
 
 
 class _Kernel:

@@ -1199,7 +1199,7 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))
     U = np.empty((_W_BLOCK, pred.q, n_real))
-    wt = np.empty((pred.w_rows[0].size, n_real))
+    wt = np.empty((layout.N_DISTURBANCES, n_real))
     r0 = np.repeat(pred.p0[:, None], n_real, axis=1)
     kernel_of = plant.nonlinear.column_kernel(1)
     try:
