@@ -69,6 +69,28 @@ def test_column_kernel_is_the_force_bit_for_bit(paper, saturation, flange):
     assert np.array_equal(kernel.contact_state(view)[1], dq)
 
 
+def test_output_corrections_in_one_pass_are_contact_state_bit_for_bit(paper):
+    """add_contact_parts (the fast engine's outputs) = contact_state + add_contact_state, every kind and side."""
+    from tankcar_sim.vehicle.contact_kernel import add_contact_parts
+    from tankcar_sim.vehicle.outputs import OutputMap
+    _, model, _ = paper
+    names = ('wheel1left_YQ', 'wheel4right_YQ', 'wheel2left_Y', 'wheel3right_Q', 'wheel1right_flange_force',
+             'wheel4left_flange_force', 'body_roll')
+    omap = OutputMap(model, names)
+    kinds, wheels, cols = omap.contact_columns
+    assert set(kinds.tolist()) == {0, 1, 2} and {w < 4 for w in wheels.tolist()} == {True, False}
+    term = WheelRailContact(model)
+    x, w = _quantities(model, 300, np.random.default_rng(8))
+    kernel = term.column_kernel(x.shape[1])
+    parts = np.empty((24, x.shape[1]))
+    kernel(term._rx @ x + (term._rw @ w + term._r0[:, None]), np.empty((8, x.shape[1])), parts)
+    assert np.any(parts[16:] > 0)
+    lin = np.random.default_rng(9).normal(size=(x.shape[1], omap.n_lin))
+    want = omap.add_contact_state(lin.copy(), *kernel.contact_state(parts))
+    add_contact_parts(parts, term.transfer, kinds, wheels, cols, lin)
+    assert np.array_equal(lin, want)
+
+
 def test_saturation_branches_are_covered(paper):
     _, model, _ = paper
     term = WheelRailContact(model)

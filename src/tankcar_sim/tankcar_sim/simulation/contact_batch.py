@@ -50,7 +50,7 @@ from numba import njit
 from tankcar_sim.simulation.discrete import Plant, term_name
 from tankcar_sim.simulation.gemm import DGEMM, GemmArgs, dgemm_update
 from tankcar_sim.simulation.loop import SimulationError
-from tankcar_sim.vehicle.contact_kernel import wheel_rail_forces
+from tankcar_sim.vehicle.contact_kernel import add_contact_parts, wheel_rail_forces
 
 __all__ = ['ContactStepMatrices', 'supports']
 
@@ -275,7 +275,7 @@ def _contact_outputs(selection: Any, kernel: Any, lin: np.ndarray, x: np.ndarray
         if b0 <= j0 and j1 <= b1:
             rows, R = j1 - j0, lin.shape[1]
             p = parts[:, j0:j1].reshape(parts.shape[0], rows * R)      # a view: rows, then columns
-            selection.add_contact_state(lin, *kernel.contact_state(p))
+            add_contact_parts(p, kernel.term.transfer, *selection.contact_columns, lin.reshape(rows * R, -1))
             return
     selection.apply_contact(lin, x, W[j0:j1])
 

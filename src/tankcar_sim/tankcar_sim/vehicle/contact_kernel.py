@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['TINY', 'wheel_rail_forces', 'contact_corrections', 'advance_column']
+__all__ = ['TINY', 'wheel_rail_forces', 'contact_corrections', 'add_contact_parts', 'advance_column']
 
 #: Force (N) below which a friction limit or a creep force counts as zero (avoids 0/0).
 TINY = 1e-9
@@ -133,6 +133,39 @@ def contact_corrections(parts, transfer, wheel_lateral, wheel_load, flange_force
                              + parts[2 * _N8 + _N + j, c])
             wheel_load[j, c] = -dq
             wheel_load[_N + j, c] = dq
+
+
+@njit(cache=True, nogil=True)
+def add_contact_parts(parts, transfer, kinds, wheels, cols, lin):  # pragma: no cover - compiled
+    """Add the corrections of :func:`contact_corrections` to the output columns that take them, in one pass.
+
+    Only the wheels an output reads are computed: ``lin[c, cols[e]] +=`` the
+    wheel ``wheels[e]``'s ``wheel_lateral`` (``kinds[e]`` 0) or
+    ``wheel_load`` (1), or ``=`` its ``flange_force`` (2); the same
+    operations as :func:`contact_corrections` followed by
+    :meth:`tankcar_sim.vehicle.outputs.OutputMap.add_contact_state`, so the
+    same bits.
+
+    Args:
+        parts: (24, N) recorded parts; transfer: ``r_0 / (2 a)``.
+        kinds, wheels, cols: (E,) the corrected columns
+            (:attr:`tankcar_sim.vehicle.outputs.OutputMap.contact_columns`).
+        lin: (N, n_lin) the affine outputs, modified.
+    """
+    n = parts.shape[1]
+    for e in range(kinds.shape[0]):
+        i, col, kind = wheels[e], cols[e], kinds[e]
+        j = i % _N
+        for c in range(n):
+            if kind == 0:
+                d = parts[i, c]
+                lin[c, col] += (-d if i < _N else d) + parts[2 * _N8 + i, c]
+            elif kind == 1:
+                dq = transfer * (((parts[j, c] + parts[_N + j, c]) - parts[2 * _N8 + j, c])
+                                 + parts[2 * _N8 + _N + j, c])
+                lin[c, col] += -dq if i < _N else dq
+            else:
+                lin[c, col] = parts[2 * _N8 + i, c]
 
 
 @njit(cache=True, nogil=True)

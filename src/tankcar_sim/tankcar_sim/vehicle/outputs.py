@@ -225,6 +225,9 @@ class OutputMap:
         # The nonlinear contact's corrections: lin columns of each wheel's Y and Q, and the flange forces.
         self.contact = _contact(model)
         self._wheel_cols = None
+        #: ``(kinds, wheels, cols)`` of the ``lin`` columns the contact corrects (kind 0 Y, 1 Q, 2 P;
+        #: :func:`~tankcar_sim.vehicle.contact_kernel.add_contact_parts`); empty without the contact.
+        self.contact_columns = tuple(np.zeros(0, dtype=np.int64) for _ in range(3))
         if self.contact is not None:
             labels = primary + extra
             cols = {'Y': ([], []), 'Q': ([], []), 'P': ([], [])}
@@ -238,6 +241,8 @@ class OutputMap:
                     cols[d[-1]][1].append(WHEEL_NAMES.index(d[:-2]))
             self._wheel_cols = {k: (np.array(a, dtype=np.intp), np.array(b, dtype=np.intp))
                                 for k, (a, b) in cols.items() if a}
+            order = [(kind, w, c) for kind, key in enumerate('YQP') for c, w in zip(*cols[key])]
+            self.contact_columns = tuple(np.array([t[k] for t in order], dtype=np.int64) for k in range(3))
         self.flange_clearance = float(model.params.flange_clearance)
         self.yq_limit = float(model.params.yq_limit)
         # consecutive positions as slices (views): cheaper per plant step than index arrays
