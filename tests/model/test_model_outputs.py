@@ -132,3 +132,20 @@ def test_nadal_limit():
         nadal_limit(2.0, 0.3)
     with pytest.raises(OutputsError, match='mu'):
         nadal_limit(1.0, -0.1)
+
+
+@pytest.mark.parametrize('names', [None, ('wheelset1_lateral', 'body_roll', 'wheel1left_YQ', 'wheel3right_Q')])
+def test_batch_products_from_the_non_zeros_are_the_dense_products(model, names):
+    """x_part_rows, add_u_part_rows and w_part_rows (the batch engines') = the dense C_x, D_u, D_w products."""
+    from tankcar_sim.vehicle.outputs import OutputMap
+    omap = OutputMap(model, names)
+    rng = np.random.default_rng(4)
+    rows = rng.normal(size=(6, 5, 48))             # augmented [x; F] rows, as the fast engines keep them
+    nxt = rng.normal(size=(6, 5, 48))
+    w = rng.normal(size=(6, 5, 48))
+    lin = omap.x_part_rows(rows)
+    np.testing.assert_allclose(lin, rows[..., :44] @ omap.Cx_T, rtol=1e-13, atol=1e-13)
+    want = lin + nxt[..., 44:] @ omap.Du_T
+    np.testing.assert_allclose(omap.add_u_part_rows(lin, nxt, 44), want, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(omap.w_part_rows(w), omap.w_part(w), rtol=1e-13, atol=1e-13)
+    assert omap.x_part_rows(rows[:, :, :44].copy()).shape == (6, 5, omap.n_lin)

@@ -257,7 +257,7 @@ class _LinearPart:
     contact = None
 
     def __init__(self, selection: Any) -> None:
-        self.w_part = selection.w_part
+        self.w_part_rows = selection.w_part_rows
         self.from_linear = selection.from_linear
 
 

@@ -512,16 +512,6 @@ _CLIP_MARGIN = 1e-9
 
 _GEMM: Any = None
 
-def _output_rows(selection: OutputSelection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return ``(C_x^T, D_u^T, C_z^T)`` of the fast engines' output map.
-
-    ``C_z^T`` puts the 44 states inside the 48-wide augmented rows (states,
-    jack forces): one product, no gather.
-    """
-    Cx_T = selection.Cx_T
-    return Cx_T, selection.Du_T, np.vstack([Cx_T, np.zeros((layout.N_JACKS, Cx_T.shape[1]))])
-
-
 def _np_gemm(MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
     """``S[i+1] += S[i] M^T`` for ``i = i0 .. i1-1`` with numpy (stand-in for the compiled BLAS recursion)."""
     for i in range(i0, i1):
@@ -1008,7 +998,7 @@ def _outputs(selection: OutputSelection | None, stats: _PeakStats, blocks: dict[
     n_cols = sum(b.stop - b.start for b in blocks.values())
     for j0 in range(0, m, _STATS_ROWS):
         j1 = min(j0 + _STATS_ROWS, m)
-        wpart = selection.w_part(W[j0:j1]) if selection is not None else None
+        wpart = selection.w_part_rows(W[j0:j1]) if selection is not None else None
         xs: dict[str, np.ndarray] = {}
         ys: dict[str, np.ndarray] = {}
         for c, blk in blocks.items():
@@ -1055,8 +1045,6 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
     # the last passive car overwrites the chunk's G_d W in place; any other gets its own buffer
     Xp_buf = {c: np.empty((m_max + 1, n_real, nx)) for c in passive[:-1]}
     x_last = {c: np.zeros((n_real, nx)) for c in passive}
-    if selection is not None:
-        Cx_T, Du_T, Cz_T = _output_rows(selection)
     starts = list(range(0, n_samples, chunk))
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))
@@ -1083,11 +1071,8 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
                     x = Za[j0:j1, :, :nx]
                     if not lin:
                         return x, None
-                    rows = Za[j0:j1].reshape(-1, nx + layout.N_JACKS)
-                    y = (rows @ Cz_T).reshape(j1 - j0, n_real, -1)
-                    u = np.ascontiguousarray(Za[j0 + 1:j1 + 1, :, nx:]).reshape(-1, layout.N_JACKS)
-                    y += (u @ Du_T).reshape(y.shape)
-                    return x, y
+                    y = selection.x_part_rows(Za[j0:j1])           # [x; F] rows: C_x reads x
+                    return x, selection.add_u_part_rows(y, Za[j0 + 1:j1 + 1], nx)
                 views[c] = active_view
             for c in passive:
                 if c in Xp_buf:
@@ -1104,7 +1089,7 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
                     x = Xp[j0:j1]
                     if not lin:
                         return x, None
-                    return x, (x.reshape(-1, nx) @ Cx_T).reshape(j1 - j0, n_real, -1)
+                    return x, selection.x_part_rows(x)
                 views[c] = passive_view
             _outputs(selection, stats, blocks, k0, m, W, views)
     finally:
@@ -1193,8 +1178,6 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     buf = {car.name: np.empty((m_max + 1, n_real, width[car.name])) for car in models if car.name not in in_place}
     last = {car.name: np.zeros((n_real, width[car.name])) for car in models}
     kernels: dict[tuple[str, ...], _Kernel] = {}
-    if selection is not None:
-        Cx_T, Du_T, Cz_T = _output_rows(selection)
     starts = list(range(0, n_samples, chunk))
     feed = _Prefetch(plant, excitations, starts, n_samples, chunk, prefetch)
     final = np.empty((len(blocks) * n_real, nx))
@@ -1264,12 +1247,9 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                     x = S[j0:j1, :, :nx]
                     if not lin:
                         return x, None
+                    y = selection.x_part_rows(S[j0:j1])        # [x; F] rows for the active car
                     if active:
-                        y = (S[j0:j1].reshape(-1, nx + nu) @ Cz_T).reshape(j1 - j0, n_real, -1)
-                        u = np.ascontiguousarray(S[j0 + 1:j1 + 1, :, nx:]).reshape(-1, nu)
-                        y += (u @ Du_T).reshape(y.shape)
-                    else:
-                        y = (x.reshape(-1, nx) @ Cx_T).reshape(j1 - j0, n_real, -1)
+                        selection.add_u_part_rows(y, S[j0 + 1:j1 + 1], nx)
                     _contact_outputs(selection, kernel_of, y, x, W, j0, j1, src)
                     return x, y
                 views[car.name] = view
