@@ -9,7 +9,7 @@ so the ratios measured here in one run are the meaningful numbers):
   (the paper preset's ``contact_substeps`` ETD2RK sub-steps per 1 ms, ``substeps``),
   ``single_nonlinear_vs_linear``;
 * ``batch_*``: ``REALIZATIONS`` realisations x (passive, LQR) over ``SPAN`` s (and
-  ``SHORT_SPAN`` s), best of ``REPEATS``,
+  ``SHORT_SPAN`` s), least CPU time of ``BATCH_ROUNDS`` rounds over all cases after a warm-up call each,
   through :func:`tankcar_sim.simulation.simulate.simulate_batch` with the Monte
   Carlo quantities: linear contact with the fast engine (the Monte Carlo's
   default), linear with the exact engine (the reference loop, vectorised over
@@ -19,7 +19,12 @@ so the ratios measured here in one run are the meaningful numbers):
   the two spans, ``c(68) = c(SHORT) + (c(SPAN) - c(SHORT)) (68 - SHORT) / (SPAN - SHORT)``,
   so the costs paid once per batch (the start from equilibrium, with its
   relaxation for realisations 58 and 64, and the LQR car's start transient
-  in the reference loop) are counted once and not scaled with the run; and the
+  in the reference loop) are counted once and not scaled with the run (the
+  spans are 4 and 16 s: the difference of the two is scaled by 5.3; with 1 and
+  4 s it was scaled by 22, and a slow spell of the shared machine in one run
+  moved the ratio by up to 0.5: measured 2026-12-18, the nonlinear/linear ratio
+  of the cost per simulated second was 1.75, 1.51 and 1.76 over 1-4, 4-12 and
+  12-68 s, and 1.74 for whole 68 s runs); and the
   ratios ``batch_nonlinear_vs_linear_fast`` (fast vs fast: issue 16 target
   within 1.5x), ``batch_nonlinear_exact_vs_linear_fast``, ``_vs_linear_exact``
   and ``batch_nonlinear_fast_vs_exact`` (the speed-up of the contact engine);
@@ -37,7 +42,7 @@ so the ratios measured here in one run are the meaningful numbers):
 The realisations are ``REALIZATION_LIST`` (0-99). Two of them (58, 64) need
 the relaxed quasi-static start (:func:`tankcar_sim.simulation.simulate.initial_state`),
 about 1 s once per batch, inside the timed figures (once, by the extrapolation).
-The Monte Carlo groups run alternately, ``REPEATS`` + 1 times each, and the
+The Monte Carlo groups run alternately, ``REPEATS`` times each, and the
 figure is each one's least CPU time (the machine is shared: the ratio of
 two single runs moves by 20 %).
 """
@@ -46,14 +51,16 @@ from __future__ import annotations
 import os
 import time
 
-SPAN = 4.0
+SPAN = 16.0
 #: The shorter span of the batch cases' extrapolation (module doc).
-SHORT_SPAN = 1.0
+SHORT_SPAN = 4.0
 #: Realisations of the batch cases (module doc).
 REALIZATION_LIST = tuple(range(100))
 REALIZATIONS = len(REALIZATION_LIST)
 #: Timed runs per batch case (the figure is the one with the least CPU time).
-REPEATS = 2
+REPEATS = 3
+#: Timed rounds over all batch cases (module doc).
+BATCH_ROUNDS = 2
 
 
 def _timed(fn):
@@ -98,19 +105,30 @@ def run() -> dict:
         out[f'single_{contact}_cpu_s'] = round(cpu, 3)
     out['single_nonlinear_vs_linear'] = round(single['nonlinear'] / single['linear'], 2)
     per = {}
+    jobs = {}
     for label, contact, method in (('linear_fast', 'linear', 'fast'), ('linear_exact', 'linear', 'exact'),
                                    ('nonlinear', 'nonlinear', 'fast'), ('nonlinear_exact', 'nonlinear', 'exact')):
         sc, model, plant = cases[contact]
-        spans = {}
         for span in (SHORT_SPAN, SPAN):
             scs = sc.with_(duration=span)
             tb = TrackBatch.from_scenario(scs, REALIZATION_LIST)
-            # best of REPEATS: the first call of a size pays first-call costs (TRACK's plans, fresh pages
-            # of the chunk buffers: glibc maps them anew until its mmap threshold has grown); a
-            # Monte Carlo worker runs many batches in one process, so the warm figure is its cost
-            spans[span] = _best(lambda: simulate_batch(plant, tb, scs.n_steps, K=K, jack_params=jack, model=model,
-                                                       quantities=QUANTITIES, method=method))
-        (_, c1), (w2, c2) = spans[SHORT_SPAN], spans[SPAN]
+            jobs[label, span] = (lambda plant=plant, tb=tb, scs=scs, model=model, method=method:
+                                 simulate_batch(plant, tb, scs.n_steps, K=K, jack_params=jack, model=model,
+                                                quantities=QUANTITIES, method=method))
+    # every case once first (the short span: the chunk size, and so the buffers, do not depend on the span):
+    # the first call of a size pays first-call costs (TRACK's plans, fresh pages of the chunk buffers: glibc
+    # maps them anew until its mmap threshold has grown); a Monte Carlo worker runs many batches in one
+    # process, so the warm figure is its cost. Then BATCH_ROUNDS rounds over all jobs, so a slow spell of
+    # the shared machine falls on every case alike; each job's least CPU time counts.
+    for (_, span), job in jobs.items():
+        if span == SHORT_SPAN:
+            job()
+    times: dict = {key: [] for key in jobs}
+    for _ in range(BATCH_ROUNDS):
+        for key, job in jobs.items():
+            times[key].append(_timed(job)[1:])
+    for label in dict.fromkeys(key[0] for key in jobs):
+        (_, c1), (w2, c2) = (min(times[label, span], key=lambda t: t[1]) for span in (SHORT_SPAN, SPAN))
         per[label] = (c1 + (c2 - c1) * (full - SHORT_SPAN) / (SPAN - SHORT_SPAN)) / REALIZATIONS
         out[f'batch_{label}_s'] = round(w2, 3)
         out[f'batch_{label}_start_cpu_s'] = round(max(0.0, c1 - (c2 - c1) * SHORT_SPAN / (SPAN - SHORT_SPAN)), 3)
@@ -141,7 +159,7 @@ def _montecarlo_groups() -> dict:
         engine.run_batch(setup, np.arange(2))    # warm-up: the engine runs the whole group
         engines[contact] = (engine, setup)
     runs: dict = {contact: [] for contact in engines}
-    for _ in range(REPEATS + 1):                 # alternately, so both see the same machine
+    for _ in range(REPEATS):                     # alternately, so both see the same machine
         for contact, (engine, setup) in engines.items():
             runs[contact].append(_timed(lambda: engine.run_batch(setup, np.arange(25)))[2])
     cpu = {contact: min(t) for contact, t in runs.items()}
