@@ -19,8 +19,9 @@ force]``, ``T`` its linear step, ``N = [N_d; 0]``, ``N_2 = [N_{2,d}; 0]``):
 is the linear engine's recursion, with the jack in the closed-loop state of
 :func:`~tankcar_sim.simulation.simulate.closed_loop_matrix`): equal up to
 rounding, not bit for bit. :func:`advance_rows` runs a block of steps of one
-car in one compiled call: the products with ``T``, ``N`` and ``N_2`` are
-numba's BLAS calls, the quantities come from ``R_x``'s compressed rows, and
+car in one compiled call: the products with ``T``, ``N`` and ``N_2`` (and
+the carried quantities' ``R_x N_2``) accumulate in place by BLAS ``dgemm``
+(:mod:`tankcar_sim.simulation.gemm`), the quantities come from ``R_x``'s compressed rows, and
 the force is the one kernel
 (:func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`). The ``w``
 parts ``R_w w + r_0`` are computed once per block for all cars
