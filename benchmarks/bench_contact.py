@@ -9,7 +9,8 @@ so the ratios measured here in one run are the meaningful numbers):
   (the paper preset's ``contact_substeps`` ETD2RK sub-steps per 1 ms, ``substeps``),
   ``single_nonlinear_vs_linear``;
 * ``batch_*``: ``REALIZATIONS`` realisations x (passive, LQR) over ``SPAN`` s (and
-  ``SHORT_SPAN`` s), least CPU time of ``BATCH_ROUNDS`` rounds over all cases after a warm-up call each,
+  ``SHORT_SPAN`` s), least CPU time of ``BATCH_ROUNDS`` rounds over all cases after a warm-up call each
+  (TRACK's page cache cleared before each timed run: the irregularity synthesis is part of a batch),
   through :func:`tankcar_sim.simulation.simulate.simulate_batch` with the Monte
   Carlo quantities: linear contact with the fast engine (the Monte Carlo's
   default), linear with the exact engine (the reference loop, vectorised over
@@ -35,7 +36,9 @@ so the ratios measured here in one run are the meaningful numbers):
 * ``mc_group_cpu_s_{linear,nonlinear}``: the Monte Carlo engine
   (:class:`tankcar_sim.montecarlo.study.PaperEngine`, its default 25 lanes,
   fast engine) on one lane group of the full paper run (seed 0, realisations
-  0-24, passive + LQR), warm; ``mc_group_nonlinear_vs_linear`` and the
+  0-24, passive + LQR), warm (compiled code loaded, buffers grown) but with
+  TRACK's page cache cleared before each run, as in a study, where each group's
+  irregularities are synthesised once; ``mc_group_nonlinear_vs_linear`` and the
   extrapolations ``mc_{100,1000}_runs_2_cores_s_*`` (engine CPU only, spread
   over 2 cores: targets 10 s and 120 s; no start-up or statistics).
 
@@ -123,9 +126,11 @@ def run() -> dict:
     for (_, span), job in jobs.items():
         if span == SHORT_SPAN:
             job()
+    from tankcar_track.batch import clear_cache
     times: dict = {key: [] for key in jobs}
     for _ in range(BATCH_ROUNDS):
         for key, job in jobs.items():
+            clear_cache()           # each run synthesises its irregularities, as a batch of a study does
             times[key].append(_timed(job)[1:])
     for label in dict.fromkeys(key[0] for key in jobs):
         (_, c1), (w2, c2) = (min(times[label, span], key=lambda t: t[1]) for span in (SHORT_SPAN, SPAN))
@@ -150,6 +155,7 @@ def _montecarlo_groups() -> dict:
     import numpy as np
 
     from tankcar_sim.montecarlo.study import PaperEngine, StudyConfig
+    from tankcar_track.batch import clear_cache
     out: dict = {}
     engines = {}
     for contact in ('linear', 'nonlinear'):
@@ -161,6 +167,9 @@ def _montecarlo_groups() -> dict:
     runs: dict = {contact: [] for contact in engines}
     for _ in range(REPEATS):                     # alternately, so both see the same machine
         for contact, (engine, setup) in engines.items():
+            # a study computes each group's track pages once: without this the warm-up's cached pages
+            # (~1.1 s of irregularity synthesis per group) would be left out of the figure
+            clear_cache()
             runs[contact].append(_timed(lambda: engine.run_batch(setup, np.arange(25)))[2])
     cpu = {contact: min(t) for contact, t in runs.items()}
     for contact in engines:
