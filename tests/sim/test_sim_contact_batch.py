@@ -54,23 +54,34 @@ def test_column_kernel_is_the_force_bit_for_bit(paper, saturation, flange):
     free = np.flatnonzero(np.all(pen <= 0, axis=0))
     sub = term.column_kernel(free.size)
     assert np.array_equal(sub(np.ascontiguousarray(z[:, free]), np.empty((8, free.size))), term.force(x, w)[:, free])
-    # the recorded parts give the outputs' corrections of evaluate()
+    # the recorded parts give the outputs' corrections of evaluate(), for every wheel's Y, Q and flange force
+    from tankcar_sim.vehicle.contact_kernel import add_contact_parts
+    from tankcar_sim.vehicle.outputs import OutputMap
     kernel(z, out, parts)
     st = term.evaluate(x, w)
-    dy, dq, p = kernel.contact_state(parts)
-    assert np.array_equal(p, st.flange_force)
-    assert np.array_equal(dy, st.wheel_lateral)
-    np.testing.assert_allclose(dq, st.wheel_load, rtol=1e-13, atol=1e-9)
-    # the compiled corrections are the kernel's sums in numpy, bit for bit (also on a strided view)
+    omap = OutputMap(model)
+    kinds, wheels, cols = omap.contact_columns
+    lin0 = np.random.default_rng(9).normal(size=(x.shape[1], omap.n_lin))
+    got = lin0.copy()
+    add_contact_parts(parts, term.transfer, kinds, wheels, cols, got)
+    want = omap.add_contact_state(lin0.copy(), st.wheel_lateral, st.wheel_load, st.flange_force)
+    assert set(zip(kinds.tolist(), wheels.tolist())) == {(k, i) for k in range(3) for i in range(8)}
+    exact = cols[kinds != 1]                                  # Y and flange force: bit for bit
+    assert np.array_equal(got[:, exact], want[:, exact])
+    np.testing.assert_allclose(got[:, cols[kinds == 1]], want[:, cols[kinds == 1]], rtol=1e-13, atol=1e-9)
+    # ... and are the kernel's sums in numpy, bit for bit (also from a strided view of the parts)
     lateral = ((parts[:4] + parts[4:8]) - parts[16:20]) + parts[20:]
-    assert np.array_equal(dq, np.concatenate([-term.transfer * lateral, term.transfer * lateral]))
-    assert np.array_equal(dy, np.concatenate([-parts[:4], parts[4:8]]) + parts[16:])
+    sums = omap.add_contact_state(lin0.copy(), np.concatenate([-parts[:4], parts[4:8]]) + parts[16:],
+                                  np.concatenate([-term.transfer * lateral, term.transfer * lateral]), parts[16:])
+    assert np.array_equal(got, sums)
     view = np.stack([parts, parts], axis=1)[:, 1]
-    assert np.array_equal(kernel.contact_state(view)[1], dq)
+    strided = lin0.copy()
+    add_contact_parts(view, term.transfer, kinds, wheels, cols, strided)
+    assert np.array_equal(strided, got)
 
 
-def test_output_corrections_in_one_pass_are_contact_state_bit_for_bit(paper):
-    """add_contact_parts (the fast engine's outputs) = contact_state + add_contact_state, every kind and side."""
+def test_output_corrections_in_one_pass_for_a_selection(paper):
+    """add_contact_parts (the fast engine's outputs) on a selection: the kernel's sums, every kind and side."""
     from tankcar_sim.vehicle.contact_kernel import add_contact_parts
     from tankcar_sim.vehicle.outputs import OutputMap
     _, model, _ = paper
@@ -86,7 +97,9 @@ def test_output_corrections_in_one_pass_are_contact_state_bit_for_bit(paper):
     kernel(term._rx @ x + (term._rw @ w + term._r0[:, None]), np.empty((8, x.shape[1])), parts)
     assert np.any(parts[16:] > 0)
     lin = np.random.default_rng(9).normal(size=(x.shape[1], omap.n_lin))
-    want = omap.add_contact_state(lin.copy(), *kernel.contact_state(parts))
+    lateral = ((parts[:4] + parts[4:8]) - parts[16:20]) + parts[20:]
+    want = omap.add_contact_state(lin.copy(), np.concatenate([-parts[:4], parts[4:8]]) + parts[16:],
+                                  np.concatenate([-term.transfer * lateral, term.transfer * lateral]), parts[16:])
     add_contact_parts(parts, term.transfer, kinds, wheels, cols, lin)
     assert np.array_equal(lin, want)
 

@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tankcar_sim.vehicle import layout
-from tankcar_sim.vehicle.contact_kernel import TINY as _TINY, advance_column, contact_corrections, wheel_rail_forces
+from tankcar_sim.vehicle.contact_kernel import TINY as _TINY, advance_column, wheel_rail_forces
 from tankcar_sim.vehicle.params import CHOICE_PARAMS
 
 __all__ = ['ContactError', 'CONTACT_MODELS', 'DEFAULT_SUBSTEPS', 'FORCE_NAMES', 'WHEEL_NAMES',
@@ -387,10 +387,10 @@ class ColumnForceKernel:
     as columns ``(48, n_cols)``: this evaluates ``f`` from them with the one
     kernel of :meth:`WheelRailContact.force`
     (:func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`), so it is
-    that force bit for bit, without allocations; :meth:`contact_state` turns
-    recorded force parts into the outputs' corrections (the fast batch engine,
+    that force bit for bit, without allocations (the fast batch engine,
     :mod:`tankcar_sim.simulation.contact_batch`, calls the kernel itself in its
-    compiled loop and uses this for the outputs).
+    compiled loop, and turns the force parts it records into the outputs'
+    corrections by :func:`~tankcar_sim.vehicle.contact_kernel.add_contact_parts`).
 
     Args:
         term: the contact term.
@@ -412,8 +412,9 @@ class ColumnForceKernel:
             z: affine quantities, row blocks of :data:`_BLOCKS`, C-contiguous.
             out: C-contiguous (8, n_cols) receiving the forces.
             parts: optional C-contiguous (24, n_cols) receiving the per-wheel parts
-                ``[e1 F_y (8), e1 M_z (8), P (8)]`` (:meth:`contact_state` makes the
-                outputs' corrections from them); default an internal buffer.
+                ``[e1 F_y (8), e1 M_z (8), P (8)]`` (the outputs' corrections are made
+                from them, :func:`~tankcar_sim.vehicle.contact_kernel.add_contact_parts`);
+                default an internal buffer.
 
         Returns:
             ``out``.
@@ -422,17 +423,6 @@ class ColumnForceKernel:
         wheel_rail_forces(z, self._mu_transfer, t.flange, t.saturation, out,
                           self._parts if parts is None else parts, self._e1)
         return out
-
-    def contact_state(self, parts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return the outputs' corrections ``(wheel_lateral, wheel_load, flange_force)`` (8, N) from ``parts`` (24, N).
-
-        The formulas of :meth:`WheelRailContact.evaluate` (:class:`ContactState`),
-        from the parts a call of this kernel recorded.
-        """
-        shape = (2 * layout.N_WHEELSETS, parts.shape[1])
-        dy, dq, flange = np.empty(shape), np.empty(shape), np.empty(shape)
-        contact_corrections(parts, self.term.transfer, dy, dq, flange)
-        return dy, dq, flange
 
 
 def contact_term(model, substeps: int | None = None) -> WheelRailContact | None:

@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ['TINY', 'wheel_rail_forces', 'contact_corrections', 'add_contact_parts', 'advance_column']
+__all__ = ['TINY', 'wheel_rail_forces', 'add_contact_parts', 'advance_column']
 
 #: Force (N) below which a friction limit or a creep force counts as zero (avoids 0/0).
 TINY = 1e-9
@@ -107,44 +107,22 @@ def wheel_rail_forces(z, mu_transfer, flange, saturation, f, parts, e1):  # prag
 
 
 @njit(cache=True, nogil=True)
-def contact_corrections(parts, transfer, wheel_lateral, wheel_load, flange_force):  # pragma: no cover - compiled
-    r"""Write the outputs' corrections per wheel (8, c) from recorded ``parts`` (24, c) of :func:`wheel_rail_forces`.
+def add_contact_parts(parts, transfer, kinds, wheels, cols, lin):  # pragma: no cover - compiled
+    r"""Add the contact's output corrections from recorded ``parts`` to the columns that take them, in one pass.
+
+    Per wheel, from the parts (24, N) of :func:`wheel_rail_forces`:
 
     .. math::
         \Delta Y_{L,j} = -\Delta F_{y,L} + P_L, \quad \Delta Y_{R,j} = \Delta F_{y,R} + P_R, \qquad
         \Delta Q_{R,j} = -\Delta Q_{L,j} = \frac{r_0}{2a} \Delta F_{y,j}
 
     with ``Delta F_{y,j}`` the kernel's generalized lateral force (the same
-    sums in the same order) and ``transfer = r_0 / (2 a)``: the
-    ``wheel_lateral``, ``wheel_load`` and ``flange_force`` of
-    :class:`tankcar_sim.vehicle.contact.ContactState`, in one pass without
-    temporaries (the fast batch engine's outputs).
-    """
-    cols = parts.shape[1]
-    for i in range(_N8):
-        for c in range(cols):
-            p = parts[2 * _N8 + i, c]
-            d = parts[i, c]
-            flange_force[i, c] = p
-            wheel_lateral[i, c] = (-d if i < _N else d) + p
-    for j in range(_N):
-        for c in range(cols):
-            dq = transfer * (((parts[j, c] + parts[_N + j, c]) - parts[2 * _N8 + j, c])
-                             + parts[2 * _N8 + _N + j, c])
-            wheel_load[j, c] = -dq
-            wheel_load[_N + j, c] = dq
-
-
-@njit(cache=True, nogil=True)
-def add_contact_parts(parts, transfer, kinds, wheels, cols, lin):  # pragma: no cover - compiled
-    """Add the corrections of :func:`contact_corrections` to the output columns that take them, in one pass.
-
-    Only the wheels an output reads are computed: ``lin[c, cols[e]] +=`` the
+    sums in the same order): the ``wheel_lateral``, ``wheel_load`` and
+    ``flange_force`` of :class:`tankcar_sim.vehicle.contact.ContactState`.
+    Only the wheels an output reads are computed: ``lin[c, cols[e]] +=``
     wheel ``wheels[e]``'s ``wheel_lateral`` (``kinds[e]`` 0) or
-    ``wheel_load`` (1), or ``=`` its ``flange_force`` (2); the same
-    operations as :func:`contact_corrections` followed by
-    :meth:`tankcar_sim.vehicle.outputs.OutputMap.add_contact_state`, so the
-    same bits.
+    ``wheel_load`` (1), or ``=`` its ``flange_force`` (2), as
+    :meth:`tankcar_sim.vehicle.outputs.OutputMap.add_contact_state` adds them.
 
     Args:
         parts: (24, N) recorded parts; transfer: ``r_0 / (2 a)``.
