@@ -126,7 +126,7 @@ def test_inplace_gemm_updates_the_buffer():
     expected = S.copy()
     for i in range(3):
         expected[i + 1] += expected[i] @ M.T
-    sim._recur(gemm, np.asfortranarray(M), S, 0, 3)
+    gemm(np.asfortranarray(M), S, 0, 3)
     np.testing.assert_allclose(S, expected, rtol=1e-13)
 
 

@@ -40,7 +40,8 @@ NO_TRANSPOSE, TRANSPOSE = ord('N'), ord('T')
 class GemmArgs:
     """The by-reference scalars of :func:`dgemm_update`: ``flags`` (int8 'N', 'T'), ``ints`` (int32 x 6), ``ones``.
 
-    One set per thread (the calls write ``ints``); allocate once per engine.
+    The calls write ``ints``, so concurrent calls must not share a set: one per
+    engine (the contact engine's cars) or per call (three small arrays).
     """
 
     def __init__(self) -> None:

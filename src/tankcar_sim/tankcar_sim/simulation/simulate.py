@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -519,26 +518,19 @@ def _np_gemm(MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
 
 
 def _blas_recur(MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
-    """``S[i+1] += S[i] M^T`` by :func:`tankcar_sim.simulation.gemm.recur`: one compiled call for all steps."""
-    _blas.recur(_blas.DGEMM, MF.T, S, i0, i1, *_GEMM_ARGS.get())
+    """``S[i+1] += S[i] M^T`` by :func:`tankcar_sim.simulation.gemm.recur`: one compiled call for all steps.
 
-
-class _ThreadArgs(threading.local):
-    """Per-thread :class:`~tankcar_sim.simulation.gemm.GemmArgs` (the calls write their integer block)."""
-
-    args: Any = None
-
-    def get(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.args is None:
-            self.args = _blas.GemmArgs().tuple()
-        return self.args
-
-
-_GEMM_ARGS = _ThreadArgs()
+    ``MF`` is ``M`` in Fortran order (``MF.T`` C-ordered, no copy); the
+    by-reference scalars are fresh per call, so concurrent calls share nothing.
+    """
+    _blas.recur(_blas.DGEMM, MF.T, S, i0, i1, *_blas.GemmArgs().tuple())
 
 
 def _inplace_gemm() -> Any:
-    """Return the recursion ``S[i+1] += S[i] M^T`` of the fast engines: compiled BLAS ``dgemm``, else numpy.
+    """Return the recursion ``gemm(MF, S, i0, i1)`` of the fast engines: compiled BLAS ``dgemm``, else numpy.
+
+    It does ``S[i+1] += S[i] M^T`` for ``i = i0 .. i1-1`` in place (rows
+    pre-filled with the inputs), ``MF`` being ``M`` in Fortran order.
 
     The fast recursion runs one product per step and car; a compiled loop
     over SciPy's BLAS routine (:mod:`tankcar_sim.simulation.gemm`) costs one
@@ -560,15 +552,6 @@ def _inplace_gemm() -> Any:
             pass
         _GEMM = recur
     return _GEMM
-
-
-def _recur(gemm: Any, MF: np.ndarray, S: np.ndarray, i0: int, i1: int) -> None:
-    r"""``S[i+1] += S[i] M^T`` for ``i = i0 .. i1-1`` in place (rows pre-filled with the inputs).
-
-    ``MF`` is ``M`` in Fortran order; ``S[i].T`` is then the Fortran-ordered
-    (n, columns) operand BLAS wants, so no copy is made. ``gemm``: :func:`_inplace_gemm`.
-    """
-    gemm(MF, S, i0, i1)
 
 
 class _PeakStats:
@@ -711,7 +694,7 @@ class _ActiveCar:
                 continue
             Z[i0 + 1:i1 + 1, :, :nx] = GW[i0 + 1:i1 + 1]
             Z[i0 + 1:i1 + 1, :, nx:] = 0.0
-            _recur(self.gemm, self.AclF, Z, i0, i1)
+            self.gemm(self.AclF, Z, i0, i1)
             s = self._violation(Z, i0, i1)
             if s is not None:
                 self.exact_next = self._exact(Z, W, k0, s, i1)
@@ -1081,7 +1064,7 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
                 else:
                     Xp = GW                   # the passive states overwrite their inputs in place
                 Xp[0] = x_last[c]
-                _recur(gemm, AdF, Xp, 0, m)
+                gemm(AdF, Xp, 0, m)
                 x_last[c] = Xp[m].copy()
                 final[blocks[c]] = Xp[m - 1]
 
