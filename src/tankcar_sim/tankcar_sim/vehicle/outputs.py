@@ -154,18 +154,14 @@ _CONTACT_CACHE: dict[int, tuple] = {}
 
 
 @njit(cache=True, nogil=True)
-def _sparse_product(X, offset, indptr, index, coeffs, base, accumulate, out):  # pragma: no cover - compiled
-    """``out[n, o] (+)= base[o] + sum_p coeffs[p] X[n, offset + index[p]]`` over output ``o``'s entries.
+def _sparse_product(X, offset, owner, index, coeffs, base, accumulate, out):  # pragma: no cover - compiled
+    """``out[n, o] (+)= base[o] + sum_{p: owner[p] = o} coeffs[p] X[n, offset + index[p]]``.
 
-    The non-zeros of one output matrix in compressed columns
-    (:func:`_compressed_columns`); ``X`` (N, width) rows, each read once.
+    The non-zeros of one output matrix (:func:`_nonzeros`); ``X`` (N, width)
+    rows, each read once.
     """
     n_out = out.shape[1]
     E = index.shape[0]
-    owner = np.empty(E, dtype=np.int64)
-    for o in range(n_out):
-        for p in range(indptr[o], indptr[o + 1]):
-            owner[p] = o
     for n in range(X.shape[0]):
         xr, orow = X[n], out[n]
         if accumulate:
@@ -178,13 +174,10 @@ def _sparse_product(X, offset, indptr, index, coeffs, base, accumulate, out):  #
             orow[owner[p]] += coeffs[p] * xr[offset + index[p]]
 
 
-def _compressed_columns(M_T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``M_T`` (inputs, outputs) by output column: ``(indptr, index, coeffs)`` of its non-zeros."""
-    nz = [np.flatnonzero(col) for col in M_T.T]
-    indptr = np.concatenate([[0], np.cumsum([len(k) for k in nz])]).astype(np.int64)
-    index = np.concatenate(nz).astype(np.int64) if nz else np.zeros(0, np.int64)
-    coeffs = np.concatenate([col[k] for col, k in zip(M_T.T, nz)]) if nz else np.zeros(0)
-    return indptr, index, np.ascontiguousarray(coeffs, dtype=float)
+def _nonzeros(M_T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(owner, index, coeffs)``: the non-zeros of ``M_T`` (inputs, outputs), output by output."""
+    owner, index = np.nonzero(M_T.T)          # row-major: by output, then input
+    return owner.astype(np.int64), index.astype(np.int64), np.ascontiguousarray(M_T[index, owner], dtype=float)
 
 
 class OutputMap:
@@ -258,8 +251,8 @@ class OutputMap:
         self.Dw_T = np.ascontiguousarray(dw[rows].T)
         self.z0 = np.asarray(z0, dtype=float)[rows]
         # the batch engines' products from the non-zeros (27 of 748 for the Monte Carlo quantities)
-        self._sparse = {k: _compressed_columns(M) for k, M in (('x', self.Cx_T), ('u', self.Du_T),
-                                                                 ('w', self.Dw_T))}
+        self._sparse = {k: _nonzeros(M) for k, M in (('x', self.Cx_T), ('u', self.Du_T), ('w', self.Dw_T))}
+        self._no_base = np.zeros(self.z0.shape[0])
         # The nonlinear contact's corrections: lin columns of each wheel's Y and Q, and the flange forces.
         self.contact = _contact(model)
         self._wheel_cols = None
@@ -299,6 +292,7 @@ class OutputMap:
 
     def _rows_product(self, key: str, rows: np.ndarray, offset: int, base: np.ndarray,
                       out: np.ndarray | None) -> np.ndarray:
+        """Return ``base + M rows[..., offset:]`` (..., n_lin) of matrix ``key``, new or added to ``out``."""
         lead = rows.shape[:-1]
         R2 = rows.reshape(-1, rows.shape[-1])
         if out is None:
@@ -312,19 +306,18 @@ class OutputMap:
         _sparse_product(R2, offset, *self._sparse[key], base, accumulate, target)
         return target.reshape(lead + (self.n_lin,)) if out is None else out
 
-    def x_part_rows(self, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def x_part_rows(self, rows: np.ndarray) -> np.ndarray:
         """``C_x x`` (..., n_lin) of state rows (..., >= 44) (``x = rows[..., :44]``), from ``C_x``'s non-zeros.
 
         The batch engines' form of the product (rows may be the 48-wide
         augmented states); to rounding the ``x @ C_x^T`` of :meth:`__call__`.
-        Added to ``out`` (contiguous, modified) if given.
         """
-        return self._rows_product('x', rows, 0, np.zeros(self.n_lin), out)
+        return self._rows_product('x', rows, 0, self._no_base, None)
 
     def add_u_part_rows(self, lin: np.ndarray, rows: np.ndarray, offset: int = 0) -> np.ndarray:
         """Add ``D_u u`` to ``lin`` (..., n_lin, contiguous), ``u = rows[..., offset:offset + 4]`` (none if 0)."""
         if self._sparse['u'][1].size:
-            self._rows_product('u', rows, offset, np.zeros(self.n_lin), lin)
+            self._rows_product('u', rows, offset, self._no_base, lin)
         return lin
 
     def w_part_rows(self, w: np.ndarray) -> np.ndarray:
