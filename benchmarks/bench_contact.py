@@ -60,7 +60,7 @@ SHORT_SPAN = 4.0
 #: Realisations of the batch cases (module doc).
 REALIZATION_LIST = tuple(range(100))
 REALIZATIONS = len(REALIZATION_LIST)
-#: Timed runs per batch case (the figure is the one with the least CPU time).
+#: Timed runs of each single run and Monte Carlo group (the figure is the one with the least CPU time).
 REPEATS = 3
 #: Timed rounds over all batch cases (module doc).
 BATCH_ROUNDS = 2
