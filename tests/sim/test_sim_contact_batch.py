@@ -135,7 +135,7 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
     track_quantities(np.ascontiguousarray(np.stack([w.T, w2.T])), 0, 2, *pred.w_rows,
                      np.repeat(pred.p0[:, None], R, axis=1), U, np.empty((48, R)))
     np.testing.assert_allclose(U[0], term._rw @ w + term._r0[:, None], rtol=1e-13, atol=1e-9)
-    parts = np.empty((24, 2, R))
+    parts = np.empty((2, 24, R))
     work = pred.work_arrays(R)
     advance_rows(S, 0, 2, U, 0, *pred.car(plant.Ad), *pred.x_rows, term.mu * term.transfer, term.flange,
                  term.saturation, parts, *work)
@@ -146,8 +146,8 @@ def test_rearranged_step_is_the_etd2rk_step(paper):
     kernel = term.column_kernel(R)
     want = np.empty((24, R))
     kernel(term._rx @ x + (term._rw @ w + term._r0[:, None]), np.empty((8, R)), want)
-    np.testing.assert_allclose(parts[:, 0], want, rtol=1e-9, atol=1e-6)
-    np.testing.assert_array_equal(parts[16:, 0] > 0, want[16:] > 0)   # the same wheels on their flanges
+    np.testing.assert_allclose(parts[0], want, rtol=1e-9, atol=1e-6)
+    np.testing.assert_array_equal(parts[0, 16:] > 0, want[16:] > 0)   # the same wheels on their flanges
 
 
 def test_more_than_one_substep_runs_the_reference_loop(paper):

@@ -118,11 +118,11 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, 
         indptr, indices, coeffs: ``R_x`` in compressed rows.
         mu_transfer, flange, saturation: as
             :func:`~tankcar_sim.vehicle.contact_kernel.wheel_rail_forces`.
-        parts: (24, rows, R) receives the force parts at each sample (the outputs' contact terms).
+        parts: (rows, 24, R) receives the force parts at each sample (the outputs' contact terms).
         fn, flags, ints, ones: :data:`~tankcar_sim.simulation.gemm.DGEMM` and
             :meth:`~tankcar_sim.simulation.gemm.GemmArgs.tuple`.
-        zk, za, f0, fa, prt, e1, xt: work arrays (q, R), (q, R), (m, R), (m, R), (24, R), (8, R),
-            (max index of ``R_x`` + 1, R).
+        zk, za, f0, fa, prt, e1, xt: work arrays (q, R), (q, R), (m, R), (m, R), (24, R) (the
+            predictor's force parts), (8, R), (max index of ``R_x`` + 1, R).
     """
     R = S.shape[1]
     na = S.shape[2]
@@ -133,10 +133,8 @@ def advance_rows(S, i0, i1, U, j0, AT, N1T, N2T, RxN2, indptr, indices, coeffs, 
     _sparse_rows(S[i0], indptr, indices, coeffs, U[i0 - j0], xt, zk)
     for i in range(i0, i1):
         x, nxt, u = S[i], S[i + 1], U[i - j0]
-        wheel_rail_forces(zk, mu_transfer, flange, saturation, f0, prt, e1)    # f_k
-        for r in range(prt.shape[0]):       # the force parts at the sample, for the outputs
-            for c in range(R):
-                parts[r, i, c] = prt[r, c]
+        # f_k; its force parts go straight to the record (the outputs' contact terms at the sample)
+        wheel_rail_forces(zk, mu_transfer, flange, saturation, f0, parts[i], e1)
         # the predictor a in row i + 1: nxt^T += T x^T + N f_k (column-major: nxt^T is n_a x R)
         px = nxt.ctypes.data
         dgemm_update(fn, 0, na, R, na, at, na, x.ctypes.data, na, px, na, flags, ints, ones)
@@ -233,12 +231,13 @@ class _Kernel:
 
     The cars are independent given ``w``: each advances a whole block of steps
     in one compiled call; the force parts at the samples go to a
-    ``(24, rows, R)`` array per car for the outputs.
+    ``(rows, 24, R)`` array per car for the outputs (step-major, so the
+    kernel writes each step's parts where the force evaluation puts them).
     """
 
     def __init__(self, pred: ContactStepMatrices, term: Any, cars: list[Any], n_real: int, rows: int) -> None:
         self.pred, self.cars, self.n_real, self.term = pred, cars, n_real, term
-        self.parts = [np.empty((3 * pred.m, rows, n_real)) for _ in cars]
+        self.parts = [np.empty((rows, 3 * pred.m, n_real)) for _ in cars]
         self.work = [pred.work_arrays(n_real) for _ in cars]
 
     def run(self, states: list[np.ndarray], U: np.ndarray, j0: int, i0: int, i1: int) -> None:
@@ -274,11 +273,19 @@ def _contact_outputs(selection: Any, kernel: Any, lin: np.ndarray, x: np.ndarray
         return
     for b0, b1, parts in source:
         if b0 <= j0 and j1 <= b1:
-            rows, R = j1 - j0, lin.shape[1]
-            p = parts[:, j0:j1].reshape(parts.shape[0], rows * R)      # a view: rows, then columns
-            add_contact_parts(p, kernel.term.transfer, *selection.contact_columns, lin.reshape(rows * R, -1))
+            _add_parts_rows(parts, j0, j1, kernel.term.transfer, *selection.contact_columns, lin)
             return
     selection.apply_contact(lin, x, W[j0:j1])
+
+
+@njit(cache=True, nogil=True)
+def _add_parts_rows(parts, j0, j1, transfer, kinds, wheels, cols, lin):  # pragma: no cover - compiled
+    """:func:`~tankcar_sim.vehicle.contact_kernel.add_contact_parts` of each recorded row ``j0 .. j1-1``.
+
+    ``parts`` (rows, 24, R) as :func:`advance_rows` records them; ``lin`` (j1 - j0, R, n_lin).
+    """
+    for i in range(j0, j1):
+        add_contact_parts(parts[i], transfer, kinds, wheels, cols, lin[i - j0])
 
 
 class _Car:

@@ -971,16 +971,19 @@ class _Prefetch:
 
 
 def _outputs(selection: OutputSelection | None, stats: _PeakStats, blocks: dict[str, slice],
-             k0: int, m: int, W: np.ndarray, views: dict[str, Any]) -> None:
-    """Output statistics of one chunk in sub-chunks of :data:`_STATS_ROWS` rows.
+             k0: int, W: np.ndarray, views: dict[str, Any], r0: int, r1: int) -> None:
+    """Output statistics of chunk rows ``r0 .. r1-1`` in sub-chunks of :data:`_STATS_ROWS` rows.
 
     ``views[c](j0, j1, lin)`` returns ``(x, lin)`` of controller ``c`` for
     chunk rows ``j0 .. j1-1``: the states (rows, R, 44) and, if ``lin``, the
     affine output part ``C_x x + D_u u`` (rows, R, n_lin) as a new array.
+    Rows are independent, so the statistics do not depend on how a chunk's
+    rows are split into calls (the engines call this per block of steps,
+    while the block's states are still in the cache).
     """
     n_cols = sum(b.stop - b.start for b in blocks.values())
-    for j0 in range(0, m, _STATS_ROWS):
-        j1 = min(j0 + _STATS_ROWS, m)
+    for j0 in range(r0, r1, _STATS_ROWS):
+        j1 = min(j0 + _STATS_ROWS, r1)
         wpart = selection.w_part_rows(W[j0:j1]) if selection is not None else None
         xs: dict[str, np.ndarray] = {}
         ys: dict[str, np.ndarray] = {}
@@ -1074,7 +1077,7 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
                         return x, None
                     return x, selection.x_part_rows(x)
                 views[c] = passive_view
-            _outputs(selection, stats, blocks, k0, m, W, views)
+            _outputs(selection, stats, blocks, k0, W, views, 0, m)
     finally:
         feed.close()
     return final.T.copy(), sum(car.exact_steps for car in active.values())
@@ -1125,7 +1128,7 @@ def _run_exact(plant, excitations, n_steps, cars, jack_params, blocks, selection
                     Xr[j0:j1],
                     (np.matmul(Xr[j0:j1], selection.Cx_T) + np.matmul(Ur[j0:j1], selection.Du_T))
                     if lin else None))
-            _outputs(selection, stats, blocks, k0, m, W, views)
+            _outputs(selection, stats, blocks, k0, W, views, 0, m)
     finally:
         feed.close()
     any_active = any(not _commands_nothing(ctrl) for ctrl in cars.values())
@@ -1178,18 +1181,31 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                     last[car.name][:, :nx] = x0
             Ss = {}
             source: dict[str, list] = {car.name: [] for car in models}   # rows with recorded contact parts
-            for car in models:     # before any car advances: the in-place car overwrites GW
-                if car.name in in_place:
-                    S = GW
-                else:
-                    S = buf[car.name][:m + 1]
-                    S[1:, :, :nx] = GW[1:m + 1]
-                    if car.active is not None:
-                        S[1:, :, nx:] = 0.0
+            for car in models:
+                S = GW if car.name in in_place else buf[car.name][:m + 1]
                 S[0] = last[car.name]
                 Ss[car.name] = S
+            views: dict[str, Any] = {}
+            for car in models:
+                def view(j0: int, j1: int, lin: bool, S: np.ndarray = Ss[car.name],
+                         active: bool = car.active is not None, src: list = source[car.name]):
+                    x = S[j0:j1, :, :nx]
+                    if not lin:
+                        return x, None
+                    y = selection.x_part_rows(S[j0:j1])        # [x; F] rows for the active car
+                    if active:
+                        selection.add_u_part_rows(y, S[j0 + 1:j1 + 1], nx)
+                    _contact_outputs(selection, kernel_of, y, x, W, j0, j1, src)
+                    return x, y
+                views[car.name] = view
             for b0 in range(0, m, _FAST_BLOCK):
                 b1 = min(b0 + _FAST_BLOCK, m)
+                for car in models:     # before any car advances: the in-place car overwrites GW
+                    if car.name not in in_place:
+                        S = Ss[car.name]
+                        S[b0 + 1:b1 + 1, :, :nx] = GW[b0 + 1:b1 + 1]
+                        if car.active is not None:
+                            S[b0 + 1:b1 + 1, :, nx:] = 0.0
                 fast = [car for car in models if car.active is None or not car.active.exact_next]
                 if fast:
                     key = tuple(car.name for car in fast)
@@ -1209,35 +1225,22 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                     S = Ss[car.name]
                     if act.exact_next:
                         act.exact_next = act._exact(S, W, k0, b0, b1)
-                        continue
-                    v = act._violation(S, b0, b1)
-                    if v is not None:    # the reference loop recomputes the rows from v on
-                        act.exact_next = act._exact(S, W, k0, v, b1)
-                        # the contact parts the kernel recorded hold for rows b0 .. v only
-                        # (row v keeps its state); later rows' outputs come from their states
-                        start, _, parts = source[car.name][-1]
-                        source[car.name][-1] = (start, v + 1, parts)
-            views: dict[str, Any] = {}
+                    else:
+                        v = act._violation(S, b0, b1)
+                        if v is not None:    # the reference loop recomputes the rows from v on
+                            act.exact_next = act._exact(S, W, k0, v, b1)
+                            # the contact parts the kernel recorded hold for rows b0 .. v only
+                            # (row v keeps its state); later rows' outputs come from their states
+                            start, _, parts = source[car.name][-1]
+                            source[car.name][-1] = (start, v + 1, parts)
+                    stats.add_jack(blocks[car.name], S[b0 + 1:b1 + 1, :, nx:])
+                # the block's outputs while its rows are in the cache (the views add the contact's
+                # corrections themselves, from the recorded parts)
+                _outputs(None if selection is None else _LinearPart(selection), stats, blocks, k0, W, views, b0, b1)
             for car in models:
                 S = Ss[car.name]
                 last[car.name] = S[m].copy()
                 final[blocks[car.name]] = S[m - 1, :, :nx]
-                if car.active is not None:
-                    stats.add_jack(blocks[car.name], S[1:m + 1, :, nx:])
-
-                def view(j0: int, j1: int, lin: bool, S: np.ndarray = S, active: bool = car.active is not None,
-                         src: list = source[car.name]):
-                    x = S[j0:j1, :, :nx]
-                    if not lin:
-                        return x, None
-                    y = selection.x_part_rows(S[j0:j1])        # [x; F] rows for the active car
-                    if active:
-                        selection.add_u_part_rows(y, S[j0 + 1:j1 + 1], nx)
-                    _contact_outputs(selection, kernel_of, y, x, W, j0, j1, src)
-                    return x, y
-                views[car.name] = view
-            # the views add the contact's corrections themselves (from the recorded parts)
-            _outputs(None if selection is None else _LinearPart(selection), stats, blocks, k0, m, W, views)
     finally:
         feed.close()
     return final.T.copy(), sum(car.active.exact_steps for car in models if car.active is not None)
