@@ -188,14 +188,15 @@ def test_fast_engine_equals_the_reference_loop_through_flange_contact(paper, gai
     assert 0 < fast.exact_steps < exact.exact_steps             # the jack start transient only
 
 
-def test_fast_engine_falls_back_to_the_reference_loop_at_jack_limits(paper, gain):
+@pytest.mark.parametrize('chunk', [None, 300])      # 300: chunks that end inside a block of 256 steps
+def test_fast_engine_falls_back_to_the_reference_loop_at_jack_limits(paper, gain, chunk):
     sc, model, plant = paper
     sc = sc.with_(duration=1.5)
     jack = dataclasses.replace(load_jack_params(), force_limit=3e3)     # clips most of the time
     tb = TrackBatch.from_scenario(sc, [2])
     kw = dict(K=gain, jack_params=jack, model=model, controllers=('lqr', 'passive'),
               quantities=['wheel1left_YQ', 'wheelset1_lateral_rail', 'wheel2right_flange_force',
-                          'wheel2right_YQ', 'wheel1right_Q'], decimate=1)
+                          'wheel2right_YQ', 'wheel1right_Q'], decimate=1, chunk=chunk)
     fast = simulate_batch(plant, tb, sc.n_steps, method='fast', **kw)
     exact = simulate_batch(plant, tb, sc.n_steps, method='exact', **kw)
     assert fast.exact_steps > 512
