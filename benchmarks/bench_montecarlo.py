@@ -4,7 +4,13 @@ Figures (all "realizations" are passive + active runs of the full paper
 scenario unless ``duration`` is given):
 
 - ``engine_realizations_per_s_per_worker``: ``PaperEngine.run_batch`` on one
-  lane group, timed inside a single Dask worker (single-threaded BLAS);
+  lane group, timed inside a single Dask worker (single-threaded BLAS), after
+  a warm-up batch of ``WARMUP_DURATION`` s in that worker: a fresh worker's
+  first batch also loads the compiled kernels (numba's cache) and TRACK's
+  plans, a cost paid once per worker, not per realization
+  (``engine_warmup_cpu_s``: the CPU time of that warm-up batch; before
+  2026-12-18 the timed batch was the worker's first and carried it, ~2 s of a
+  ~9 s group);
 - ``single_run_realizations_per_s``: the single-run reference loop
   (``run_scenario`` passive + lqr) for one realization, same worker;
   ``batched_vs_single_speedup`` is their ratio;
@@ -17,8 +23,9 @@ scenario unless ``duration`` is given):
   (``GROUPS_PER_WORKER`` lane groups per worker, 200 realizations) and
   extrapolated linearly (every batch does the same work).
 - ``extrapolated_1000_runs_2_cores_from_cpu_s``: the same from the engine's
-  CPU seconds per realization (all its threads) spread over 2 cores: less
-  sensitive to other jobs on the machine than the wall-clock rates.
+  CPU seconds per realization (all its threads) spread over 2 cores, plus one
+  worker warm-up (the two workers warm up side by side): less sensitive to
+  other jobs on the machine than the wall-clock rates.
 - ``load_average_1min``: the machine's load when the benchmark ended (other
   work on the 2 cores lowers every rate).
 
@@ -39,15 +46,20 @@ from tankcar_sim.montecarlo.study import PaperEngine, StudyConfig, dask_client, 
 
 LANES = 25
 GROUPS_PER_WORKER = 4
+#: Simulated seconds of the engine's warm-up batch in the timing worker (module doc).
+WARMUP_DURATION = 1.0
 
 
-def _engine_task(engine: PaperEngine, setup: Any, realizations: np.ndarray) -> dict[str, float]:
+def _engine_task(engine: PaperEngine, warmup: Any, setup: Any, realizations: np.ndarray) -> dict[str, float]:
+    c0 = time.process_time()
+    engine.run_batch(warmup, realizations)       # the worker's first batch: loads the compiled code
+    warm_cpu = time.process_time() - c0
     t0, c0 = time.perf_counter(), time.process_time()
     engine.run_batch(setup, realizations)
     t1, c1 = time.perf_counter(), time.process_time()
     engine.run_single(setup, int(realizations[0]))
     t2 = time.perf_counter()
-    return {'batch_wall': t1 - t0, 'batch_cpu': c1 - c0, 'single_wall': t2 - t1,
+    return {'batch_wall': t1 - t0, 'batch_cpu': c1 - c0, 'single_wall': t2 - t1, 'warmup_cpu': warm_cpu,
             'threads': os.environ.get('OPENBLAS_NUM_THREADS', '')}
 
 
@@ -78,8 +90,10 @@ def run(duration: float | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     setup = engine.prepare(cfg, cfg.cases[0])
     prepare_s = time.perf_counter() - t0
+    warm_cfg = StudyConfig(runs=LANES, seed=11, duration=WARMUP_DURATION)
+    warmup = engine.prepare(warm_cfg, warm_cfg.cases[0])
     with dask_client(workers=1) as client:
-        timing = client.submit(_engine_task, engine, setup, np.arange(LANES), pure=False).result()
+        timing = client.submit(_engine_task, engine, warmup, setup, np.arange(LANES), pure=False).result()
     engine_rate = LANES / timing['batch_wall']
     single_rate = 1.0 / timing['single_wall']
     one = _study(1, GROUPS_PER_WORKER, duration)
@@ -91,6 +105,8 @@ def run(duration: float | None = None) -> dict[str, Any]:
         'prepare_case_s': round(prepare_s, 3),
         'engine_realizations_per_s_per_worker': round(engine_rate, 3),
         'engine_cpu_s_per_realization': round(timing['batch_cpu'] / LANES, 4),
+        'engine_warmup_cpu_s': round(timing['warmup_cpu'], 2),
+        'contact': setup.scenario.params.contact,
         'single_run_realizations_per_s': round(single_rate, 3),
         'batched_vs_single_speedup': round(engine_rate / single_rate, 2),
         'study_1_worker_realizations_per_s': round(one['rate'], 3),
@@ -103,7 +119,7 @@ def run(duration: float | None = None) -> dict[str, Any]:
         'extrapolated_1000_runs_2_workers_s': round(fixed + 1000.0 / two['rate'], 1),
         # Load-independent estimate: engine CPU seconds shared by 2 busy cores.
         'extrapolated_1000_runs_2_cores_from_cpu_s': round(
-            fixed + 1000.0 * timing['batch_cpu'] / LANES / 2.0, 1),
+            fixed + timing['warmup_cpu'] + 1000.0 * timing['batch_cpu'] / LANES / 2.0, 1),
         'target_1000_runs_s': 120.0,
         'load_average_1min': round(os.getloadavg()[0], 2),
     }
