@@ -6,11 +6,12 @@ scenario unless ``duration`` is given):
 - ``engine_realizations_per_s_per_worker``: ``PaperEngine.run_batch`` on one
   lane group, timed inside a single Dask worker (single-threaded BLAS), after
   a warm-up batch of ``WARMUP_DURATION`` s in that worker: a fresh worker's
-  first batch also loads the compiled kernels (numba's cache) and TRACK's
-  plans, a cost paid once per worker, not per realization
-  (``engine_warmup_cpu_s``: the CPU time of that warm-up batch; before
-  2026-12-18 the timed batch was the worker's first and carried it, ~2 s of a
-  ~9 s group);
+  first batch also loads the compiled kernels (numba's cache) and builds
+  TRACK's chirp plan (the same for any duration), a cost paid once per
+  worker, not per realization (``engine_warmup_cpu_s``: the CPU time of the
+  whole warm-up batch, so an upper bound of that cost: it includes the 1 s
+  run's own start from equilibrium and steps; before 2026-12-18 the timed
+  batch was the worker's first and carried the load, ~2 s of a ~9 s group);
 - ``single_run_realizations_per_s``: the single-run reference loop
   (``run_scenario`` passive + lqr) for one realization, same worker;
   ``batched_vs_single_speedup`` is their ratio;
@@ -24,8 +25,9 @@ scenario unless ``duration`` is given):
   extrapolated linearly (every batch does the same work).
 - ``extrapolated_1000_runs_2_cores_from_cpu_s``: the same from the engine's
   CPU seconds per realization (all its threads) spread over 2 cores, plus one
-  worker warm-up (the two workers warm up side by side): less sensitive to
-  other jobs on the machine than the wall-clock rates.
+  worker warm-up batch (the two workers warm up side by side; an upper bound
+  of the one-time cost, see above): less sensitive to other jobs on the
+  machine than the wall-clock rates.
 - ``load_average_1min``: the machine's load when the benchmark ended (other
   work on the 2 cores lowers every rate).
 

@@ -89,7 +89,7 @@ def _sparse_rows(X, indptr, indices, coeffs, base, xt, z):  # pragma: no cover -
 
 @njit(cache=True, nogil=True)
 def track_quantities(W, j0, j1, indptr, indices, coeffs, r0, U, wt):  # pragma: no cover - compiled
-    """Write the ``w`` parts ``U[k] = R_w w_{j0+k} + r_0`` (q, R) of steps ``j0 .. j1``.
+    """Write the ``w`` parts ``U[k] = R_w w_{j0+k} + r_0`` (q, R) of steps ``j0 .. j1-1``.
 
     Args:
         W: (steps, R, p) the excitation rows; ``indptr, indices, coeffs``: ``R_w`` in
