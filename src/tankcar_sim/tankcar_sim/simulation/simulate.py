@@ -686,18 +686,27 @@ class _ActiveCar:
 
     def run(self, Z: np.ndarray, GW: np.ndarray, W: np.ndarray, k0: int, m: int) -> None:
         """Advance ``Z`` rows 0 .. m (row 0 = initial state; ``GW[1:m+1]`` = ``G_d w``, ``W`` the chunk)."""
-        nx = layout.N_STATES
         for i0 in range(0, m, _FAST_BLOCK):
             i1 = min(i0 + _FAST_BLOCK, m)
             if self.exact_next:
                 self.exact_next = self._exact(Z, W, k0, i0, i1)
                 continue
-            Z[i0 + 1:i1 + 1, :, :nx] = GW[i0 + 1:i1 + 1]
-            Z[i0 + 1:i1 + 1, :, nx:] = 0.0
+            _prefill(Z, GW, i0, i1)
             self.gemm(self.AclF, Z, i0, i1)
             s = self._violation(Z, i0, i1)
             if s is not None:
                 self.exact_next = self._exact(Z, W, k0, s, i1)
+
+
+def _prefill(S: np.ndarray, GW: np.ndarray, i0: int, i1: int) -> None:
+    """Pre-fill rows ``i0 + 1 .. i1`` of a car's states with their inputs: ``G_d w``, and 0 in any jack columns.
+
+    The fast recursions then add the car's step to them in place.
+    """
+    nx = GW.shape[2]
+    S[i0 + 1:i1 + 1, :, :nx] = GW[i0 + 1:i1 + 1]
+    if S.shape[2] > nx:
+        S[i0 + 1:i1 + 1, :, nx:] = 0.0
 
 
 def _commands_nothing(controller: Controller) -> bool:
@@ -1063,7 +1072,7 @@ def _run_fast(plant, excitations, n_steps, cars, jack_params, blocks, selection,
             for c in passive:
                 if c in Xp_buf:
                     Xp = Xp_buf[c][:m + 1]
-                    Xp[1:] = GW[1:m + 1]
+                    _prefill(Xp, GW, 0, m)
                 else:
                     Xp = GW                   # the passive states overwrite their inputs in place
                 Xp[0] = x_last[c]
@@ -1171,6 +1180,8 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
     wt = np.empty((layout.N_DISTURBANCES, n_real))
     r0 = np.repeat(pred.p0[:, None], n_real, axis=1)
     kernel_of = plant.nonlinear.column_kernel(1)
+    # the views add the contact's corrections themselves (from the recorded parts)
+    linear_part = None if selection is None else _LinearPart(selection)
     try:
         for ci, k0 in enumerate(starts):
             W, GW = feed.get(ci)
@@ -1202,10 +1213,7 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                 b1 = min(b0 + _FAST_BLOCK, m)
                 for car in models:     # before any car advances: the in-place car overwrites GW
                     if car.name not in in_place:
-                        S = Ss[car.name]
-                        S[b0 + 1:b1 + 1, :, :nx] = GW[b0 + 1:b1 + 1]
-                        if car.active is not None:
-                            S[b0 + 1:b1 + 1, :, nx:] = 0.0
+                        _prefill(Ss[car.name], GW, b0, b1)
                 fast = [car for car in models if car.active is None or not car.active.exact_next]
                 if fast:
                     key = tuple(car.name for car in fast)
@@ -1234,9 +1242,8 @@ def _run_fast_contact(plant, excitations, n_steps, cars, jack_params, blocks, se
                             start, _, parts = source[car.name][-1]
                             source[car.name][-1] = (start, v + 1, parts)
                     stats.add_jack(blocks[car.name], S[b0 + 1:b1 + 1, :, nx:])
-                # the block's outputs while its rows are in the cache (the views add the contact's
-                # corrections themselves, from the recorded parts)
-                _outputs(None if selection is None else _LinearPart(selection), stats, blocks, k0, W, views, b0, b1)
+                # the block's outputs while its rows are in the cache
+                _outputs(linear_part, stats, blocks, k0, W, views, b0, b1)
             for car in models:
                 S = Ss[car.name]
                 last[car.name] = S[m].copy()
