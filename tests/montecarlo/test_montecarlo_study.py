@@ -169,6 +169,30 @@ def test_local_cluster_listens_on_loopback_only(client):
                    'OPENBLAS_NUM_THREADS': '1'}
 
 
+def test_local_cluster_runs_with_less_housekeeping(client):
+    from tankcar_sim.montecarlo.study import CLUSTER_DASK_CONFIG
+
+    def settings():
+        import dask
+        return {key: dask.config.get(key) for key in CLUSTER_DASK_CONFIG}
+
+    # every worker has the batch settings (Dask's defaults: profile on, 500 ms, 100 ms, 20 ms)
+    assert list(client.run(settings).values()) == [CLUSTER_DASK_CONFIG] * 2
+    assert CLUSTER_DASK_CONFIG['distributed.worker.profile.enabled'] is False
+
+
+def test_cluster_config_keeps_what_the_user_set():
+    import dask
+    from tankcar_sim.montecarlo.study import CLUSTER_DASK_CONFIG, cluster_config
+    assert cluster_config() == CLUSTER_DASK_CONFIG
+    with dask.config.set({'distributed.admin.tick.interval': '50ms',
+                          'distributed.worker.memory.monitor-interval': '250ms'}):
+        kept = cluster_config()
+    assert 'distributed.admin.tick.interval' not in kept
+    assert 'distributed.worker.memory.monitor-interval' not in kept
+    assert kept['distributed.worker.profile.enabled'] is False
+
+
 def test_ctrl_c_keeps_stored_batches_and_resume_completes(tmp_path, client, reference):
     import os
     import signal

@@ -786,8 +786,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
     http = {} if dashboard else {'scheduler_kwargs': {'dashboard': False,
                                                       'dashboard_address': '127.0.0.1:0'}}
     import dask
-    with dask.config.set({'distributed.nanny.pre-spawn-environ': worker_environ()}), \
-            _workers_ignore_sigint():
+    settings = {'distributed.nanny.pre-spawn-environ': worker_environ(),
+                **({} if dashboard else cluster_config())}
+    with dask.config.set(settings), _workers_ignore_sigint():
         # silence_logs=ERROR: cancelled-task warnings on Ctrl-C are noise next to our progress.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host='127.0.0.1',
                                dashboard_address='127.0.0.1:8787' if dashboard else None,
@@ -848,6 +849,40 @@ def worker_environ() -> dict[str, Any]:
         environ.setdefault(name, '1')
     environ.update(WORKER_MALLOC_ENV)
     return environ
+
+
+#: Dask's housekeeping for the embedded cluster of a batch study (see :func:`cluster_config`).
+CLUSTER_DASK_CONFIG: dict[str, Any] = {
+    'distributed.worker.profile.enabled': False,              # stack samples every 10 ms (dashboard)
+    'distributed.admin.system-monitor.interval': '5s',        # psutil counters every 500 ms (dashboard)
+    'distributed.worker.memory.monitor-interval': '1s',       # memory limit check every 100 ms
+    'distributed.admin.tick.interval': '1s',                  # blocked-event-loop watch every 20 ms
+}
+
+
+def cluster_config() -> dict[str, Any]:
+    """Dask settings of the embedded local cluster without a dashboard: less housekeeping.
+
+    Dask's defaults serve an interactive cluster: each worker samples its
+    task's stack every 10 ms for the dashboard's profile, reads psutil's
+    counters every 500 ms, its memory every 100 ms, and wakes its event loop
+    every 20 ms. On the paper study (2 workers, 2 cores) that cost each worker
+    ~0.9 s CPU per lane group of ~10 s in its main thread, taken from the
+    engines; with :data:`CLUSTER_DASK_CONFIG` ~0.1 s (measured 2026-12-18,
+    ``docs/montecarlo.md``). The memory limit is still enforced, within 1 s.
+    A key the user has set to anything but Dask's default (Dask config file
+    or ``DASK_*`` variable) keeps the user's value; with ``--dashboard`` none
+    of this is applied.
+
+    Returns:
+        ``{key: value}`` for :func:`dask.config.set`.
+    """
+    import dask
+    import distributed  # noqa: F401  (loads distributed's config defaults into dask.config)
+    defaults = dask.config.merge(*dask.config.defaults)
+    unset = object()
+    return {key: value for key, value in CLUSTER_DASK_CONFIG.items()
+            if dask.config.get(key, unset) == dask.config.get(key, unset, config=defaults)}
 
 
 # ---------------------------------------------------------------------------
