@@ -169,28 +169,44 @@ def test_local_cluster_listens_on_loopback_only(client):
                    'OPENBLAS_NUM_THREADS': '1'}
 
 
-def test_local_cluster_runs_with_less_housekeeping(client):
+def _housekeeping(dask_worker):
+    """Return a worker's housekeeping: its config values and whether its profiler runs (a Dask task)."""
+    import dask
     from tankcar_sim.montecarlo.study import CLUSTER_DASK_CONFIG
-
-    def settings():
-        import dask
-        return {key: dask.config.get(key) for key in CLUSTER_DASK_CONFIG}
-
-    # every worker has the batch settings (Dask's defaults: profile on, 500 ms, 100 ms, 20 ms)
-    assert list(client.run(settings).values()) == [CLUSTER_DASK_CONFIG] * 2
-    assert CLUSTER_DASK_CONFIG['distributed.worker.profile.enabled'] is False
+    return ({key: dask.config.get(key) for key in CLUSTER_DASK_CONFIG},
+            'profile' in dask_worker.periodic_callbacks)
 
 
-def test_cluster_config_keeps_what_the_user_set():
+def test_local_cluster_runs_with_less_housekeeping(client):
+    from tankcar_sim.montecarlo.study import cluster_config
+    want = cluster_config()
+    assert want, 'this machine\'s Dask config sets every housekeeping key itself'
+    before = list(client.run(_housekeeping).values())
+    assert len(before) == 2
+    for values, profiling in before:
+        assert {k: values[k] for k in want} == want
+        assert profiling is (want.get('distributed.worker.profile.enabled', True) is not False)
+    # a worker its nanny starts again (memory-limit restart, crash) keeps the settings
+    client.restart()
+    assert list(client.run(_housekeeping).values()) == before
+
+
+def test_cluster_config_keeps_what_the_user_set(monkeypatch):
     import dask
     from tankcar_sim.montecarlo.study import CLUSTER_DASK_CONFIG, cluster_config
-    assert cluster_config() == CLUSTER_DASK_CONFIG
-    with dask.config.set({'distributed.admin.tick.interval': '50ms',
-                          'distributed.worker.memory.monitor-interval': '250ms'}):
-        kept = cluster_config()
-    assert 'distributed.admin.tick.interval' not in kept
-    assert 'distributed.worker.memory.monitor-interval' not in kept
-    assert kept['distributed.worker.profile.enabled'] is False
+    monkeypatch.setattr(dask.config, 'collect', lambda *a, **k: {})   # no config files, no DASK_*
+    defaults = dask.config.merge(*dask.config.defaults)
+    with dask.config.set({key: dask.config.get(key, config=defaults) for key in CLUSTER_DASK_CONFIG}):
+        assert cluster_config() == CLUSTER_DASK_CONFIG
+        with dask.config.set({'distributed.admin.tick.interval': '50ms',
+                              'distributed.worker.memory.monitor-interval': '250ms'}):
+            kept = cluster_config()
+    assert set(kept) == set(CLUSTER_DASK_CONFIG) - {'distributed.admin.tick.interval',
+                                                    'distributed.worker.memory.monitor-interval'}
+    # a value in a config file or DASK_* variable is the user's, even at Dask's default
+    monkeypatch.setattr(dask.config, 'collect',
+                        lambda *a, **k: {'distributed': {'worker': {'profile': {'enabled': True}}}})
+    assert 'distributed.worker.profile.enabled' not in cluster_config()
 
 
 def test_ctrl_c_keeps_stored_batches_and_resume_completes(tmp_path, client, reference):

@@ -786,13 +786,17 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, *,
     http = {} if dashboard else {'scheduler_kwargs': {'dashboard': False,
                                                       'dashboard_address': '127.0.0.1:0'}}
     import dask
-    settings = {'distributed.nanny.pre-spawn-environ': worker_environ(),
-                **({} if dashboard else cluster_config())}
-    with dask.config.set(settings), _workers_ignore_sigint():
+    housekeeping = {} if dashboard else cluster_config()
+    # In the global config for the scheduler and the nannies as they start; passed to the
+    # nannies as well, so that a worker they respawn later (a memory-limit restart, a crash,
+    # Client.restart) starts with it too: a nanny's copy of the global config is shallow.
+    workers_config = {'config': housekeeping} if housekeeping else {}
+    with dask.config.set({'distributed.nanny.pre-spawn-environ': worker_environ(), **housekeeping}), \
+            _workers_ignore_sigint():
         # silence_logs=ERROR: cancelled-task warnings on Ctrl-C are noise next to our progress.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host='127.0.0.1',
                                dashboard_address='127.0.0.1:8787' if dashboard else None,
-                               silence_logs=logging.ERROR, **http)
+                               silence_logs=logging.ERROR, **http, **workers_config)
     with cluster, Client(cluster, set_as_default=False) as client:
         yield client
 
@@ -866,23 +870,27 @@ def cluster_config() -> dict[str, Any]:
     Dask's defaults serve an interactive cluster: each worker samples its
     task's stack every 10 ms for the dashboard's profile, reads psutil's
     counters every 500 ms, its memory every 100 ms, and wakes its event loop
-    every 20 ms. On the paper study (2 workers, 2 cores) that cost each worker
-    ~0.9 s CPU per lane group of ~10 s in its main thread, taken from the
-    engines; with :data:`CLUSTER_DASK_CONFIG` ~0.1 s (measured 2026-12-18,
-    ``docs/montecarlo.md``). The memory limit is still enforced, within 1 s.
-    A key the user has set to anything but Dask's default (Dask config file
-    or ``DASK_*`` variable) keeps the user's value; with ``--dashboard`` none
-    of this is applied.
+    every 20 ms. On the paper study (2 workers, 2 cores) that cost each
+    worker's main thread 0.8-1.2 s CPU per lane group (10-14 s wall in the
+    study), taken from the engines; with :data:`CLUSTER_DASK_CONFIG`
+    0.06-0.17 s (measured 2026-12-18,
+    ``docs/montecarlo.md``). The memory limits (pause, spill, terminate) are
+    then checked every 1 s instead of every 100 ms.
+    A key the user has set keeps the user's value: one in a Dask config file
+    or a ``DASK_*`` variable (even at Dask's default), or set in the process
+    to anything but the default. With ``--dashboard`` none of this is applied.
 
     Returns:
-        ``{key: value}`` for :func:`dask.config.set`.
+        ``{key: value}`` (dotted keys) for :func:`dask.config.set` and the nannies.
     """
     import dask
     import distributed  # noqa: F401  (loads distributed's config defaults into dask.config)
     defaults = dask.config.merge(*dask.config.defaults)
+    by_user = dask.config.collect()          # config files and DASK_* variables
     unset = object()
     return {key: value for key, value in CLUSTER_DASK_CONFIG.items()
-            if dask.config.get(key, unset) == dask.config.get(key, unset, config=defaults)}
+            if dask.config.get(key, unset, config=by_user) is unset
+            and dask.config.get(key, unset) == dask.config.get(key, unset, config=defaults)}
 
 
 # ---------------------------------------------------------------------------
