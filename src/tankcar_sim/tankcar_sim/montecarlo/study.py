@@ -873,9 +873,10 @@ def cluster_config() -> dict[str, Any]:
     every 20 ms. On the paper study (2 workers, 2 cores) that cost each
     worker's main thread 0.8-1.2 s CPU per lane group (10-14 s wall in the
     study), taken from the engines; with :data:`CLUSTER_DASK_CONFIG`
-    0.06-0.17 s (measured 2026-12-18,
-    ``docs/montecarlo.md``). The memory limits (pause, spill, terminate) are
-    then checked every 1 s instead of every 100 ms.
+    0.06-0.17 s (measured 2026-12-18, ``docs/montecarlo.md``). The memory
+    limits (pause, spill, terminate) are then checked every 1 s instead of
+    every 100 ms.
+
     A key the user has set keeps the user's value: one in a Dask config file
     or a ``DASK_*`` variable (even at Dask's default), or set in the process
     to anything but the default. With ``--dashboard`` none of this is applied.
