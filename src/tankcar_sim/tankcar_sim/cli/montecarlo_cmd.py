@@ -35,9 +35,11 @@ def register(subparsers: Any) -> None:
     from tankcar_sim.control.cars import car_names
     p.add_argument('--controller', default='passive,lqr', metavar='CAR[,CAR...]',
                    help=f'cars, named by their controller, any subset of {",".join(car_names())} '
-                        '(default: passive,lqr); passive and static gains (lqr) run on the fast batch '
-                        'engine where it is exact, the rest (lqg, skyhook; the nonlinear contact) on the '
-                        'reference loop vectorised over realizations, realization k measuring the '
+                        '(default: passive,lqr); passive and static gains (lqr) run on a fast batch '
+                        'engine (the linear contact\'s, or the nonlinear contact\'s when it takes one '
+                        'sub-step, as in the paper preset), the rest (lqg, skyhook; a nonlinear contact '
+                        'with more sub-steps, as in y25) on the reference loop vectorised over '
+                        'realizations, realization k measuring the '
                         'sensors with its own seed; reductions are relative to the passive car when it '
                         'is included')
     p.add_argument('--seed', type=int, default=0, metavar='S',

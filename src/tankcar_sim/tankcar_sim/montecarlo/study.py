@@ -316,10 +316,12 @@ class PaperEngine:
     nominal case) so workers only simulate. :meth:`run_batch` advances
     realizations with :func:`tankcar_sim.simulation.simulate.simulate_batch`, all cars
     together. Any set of registered cars runs: ``passive`` and static gains
-    (``lqr``) on the fast engine where it is exact (linear contact),
-    everything else (the nonlinear contact, the
-    output-feedback cars ``lqg`` and ``skyhook``) on the reference loop
-    vectorised over the lane's columns (``method='exact'``). A car that
+    (``lqr``) on a fast engine (the linear contact's, exact; the nonlinear
+    contact's, :mod:`tankcar_sim.simulation.contact_batch`, exact to rounding,
+    when the contact takes one sub-step), everything else (a contact with more
+    sub-steps, the output-feedback cars ``lqg`` and ``skyhook``) on the
+    reference loop vectorised over the lane's columns (``method='exact'``), see
+    :meth:`_engines`. A car that
     measures the sensors sees, in realization ``k``, the packaged sensor
     model with the seed :func:`tankcar_sim.vehicle.sensors.realization_seed`
     ``(sensors seed, k)``: its noise and bias depend on ``k`` only, and
