@@ -28,12 +28,21 @@ scenario unless ``duration`` is given):
   worker warm-up batch (the two workers warm up side by side; an upper bound
   of the one-time cost, see above): less sensitive to other jobs on the
   machine than the wall-clock rates.
+- ``linear_contact_*``: the same 2-worker study with ``contact: linear``
+  (the vehicle's other contact model), in the same run: it does everything
+  the default study does except the contact's own work (its forces, their
+  quantities and corrections), so it is the floor of the default study on
+  this machine. ``study_2_workers_vs_linear_contact`` is the rate ratio
+  (linear over default: how much longer the default takes), and
+  ``extrapolated_1000_runs_2_workers_s_linear_contact`` the floor of the
+  1000-run figure.
 - ``load_average_1min``: the machine's load when the benchmark ended (other
   work on the 2 cores lowers every rate).
 
-Usage: ``python benchmarks/run.py montecarlo`` (about 1-2 min on 2 cores).
-A whole 1000-realization study (``tankcar montecarlo --runs 1000 --workers 2``)
-measured directly: 96.6 s wall at load average 2-5 (target 120 s).
+Usage: ``python benchmarks/run.py montecarlo`` (about 2-3 min on 2 cores).
+Whole 1000-realization studies (``tankcar montecarlo --runs 1000 --workers 2``)
+measured directly on 2026-12-18: 205 s wall with the default nonlinear contact,
+114 s with ``--set contact=linear`` (target 120 s); docs/montecarlo.md.
 """
 from __future__ import annotations
 
@@ -65,10 +74,15 @@ def _engine_task(engine: PaperEngine, warmup: Any, setup: Any, realizations: np.
             'threads': os.environ.get('OPENBLAS_NUM_THREADS', '')}
 
 
-def _study(workers: int, groups_per_worker: int, duration: float | None) -> dict[str, float]:
-    """Return a whole study on a local cluster; rates from the compute phase (submit -> last result)."""
+def _study(workers: int, groups_per_worker: int, duration: float | None,
+           contact: str | None = None) -> dict[str, float]:
+    """Return a whole study on a local cluster; rates from the compute phase (submit -> last result).
+
+    ``contact`` overrides the vehicle's contact model (None: the preset's).
+    """
     runs = LANES * groups_per_worker * workers
-    cfg = StudyConfig(runs=runs, seed=11, duration=duration, batch_size=LANES)
+    cfg = StudyConfig(runs=runs, seed=11, duration=duration, batch_size=LANES,
+                      overrides=() if contact is None else (('contact', contact),))
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         outcome = run_study(cfg, os.path.join(tmp, 'study'), engine=PaperEngine(lanes=LANES),
@@ -101,6 +115,7 @@ def run(duration: float | None = None) -> dict[str, Any]:
     one = _study(1, GROUPS_PER_WORKER, duration)
     two = _study(2, GROUPS_PER_WORKER, duration)
     fixed = two['startup_s'] + two['finish_s']
+    floor = _study(2, GROUPS_PER_WORKER, duration, contact='linear')
     return {
         'scenario': 'paper', 'duration_s': setup.scenario.duration,
         'n_steps': setup.scenario.n_steps, 'lanes': LANES, 'batch_size': LANES,
@@ -122,6 +137,10 @@ def run(duration: float | None = None) -> dict[str, Any]:
         # Load-independent estimate: engine CPU seconds shared by 2 busy cores.
         'extrapolated_1000_runs_2_cores_from_cpu_s': round(
             fixed + timing['warmup_cpu'] + 1000.0 * timing['batch_cpu'] / LANES / 2.0, 1),
+        'linear_contact_study_2_workers_realizations_per_s': round(floor['rate'], 3),
+        'study_2_workers_vs_linear_contact': round(floor['rate'] / two['rate'], 3),
+        'extrapolated_1000_runs_2_workers_s_linear_contact': round(
+            floor['startup_s'] + floor['finish_s'] + 1000.0 / floor['rate'], 1),
         'target_1000_runs_s': 120.0,
         'load_average_1min': round(os.getloadavg()[0], 2),
     }
