@@ -41,8 +41,10 @@ scenario unless ``duration`` is given):
 
 Usage: ``python benchmarks/run.py montecarlo`` (about 2-3 min on 2 cores).
 Whole 1000-realization studies (``tankcar montecarlo --runs 1000 --workers 2``)
-measured directly on 2026-12-18: 205 s wall with the default nonlinear contact,
-114 s with ``--set contact=linear`` (target 120 s); docs/montecarlo.md.
+measured directly on 2026-12-18: 187-205 s wall with the default nonlinear
+contact, 114-131 s with ``--set contact=linear`` (target 120 s); docs/montecarlo.md.
+The two studies of ``linear_contact_*`` run one after the other, not interleaved,
+so their ratio moves with the machine's speed between them.
 """
 from __future__ import annotations
 

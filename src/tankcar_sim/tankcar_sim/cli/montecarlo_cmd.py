@@ -37,9 +37,9 @@ def register(subparsers: Any) -> None:
                    help=f'cars, named by their controller, any subset of {",".join(car_names())} '
                         '(default: passive,lqr); passive and static gains (lqr) run on a fast batch '
                         'engine (the linear contact\'s, or the nonlinear contact\'s when it takes one '
-                        'sub-step, as in the paper preset), the rest (lqg, skyhook; a nonlinear contact '
-                        'with more sub-steps, as in y25) on the reference loop vectorised over '
-                        'realizations, realization k measuring the '
+                        'sub-step, as in the paper preset); lqg and skyhook, and every car when the '
+                        'nonlinear contact takes more sub-steps (as in y25), run on the reference loop '
+                        'vectorised over realizations, realization k measuring the '
                         'sensors with its own seed; reductions are relative to the passive car when it '
                         'is included')
     p.add_argument('--seed', type=int, default=0, metavar='S',

@@ -318,8 +318,8 @@ class PaperEngine:
     together. Any set of registered cars runs: ``passive`` and static gains
     (``lqr``) on a fast engine (the linear contact's, exact; the nonlinear
     contact's, :mod:`tankcar_sim.simulation.contact_batch`, exact to rounding,
-    when the contact takes one sub-step), everything else (a contact with more
-    sub-steps, the output-feedback cars ``lqg`` and ``skyhook``) on the
+    when the contact takes one sub-step); the output-feedback cars ``lqg`` and
+    ``skyhook``, and every car when the contact takes more sub-steps, on the
     reference loop vectorised over the lane's columns (``method='exact'``), see
     :meth:`_engines`. A car that
     measures the sensors sees, in realization ``k``, the packaged sensor
