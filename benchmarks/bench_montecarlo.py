@@ -97,6 +97,11 @@ def _study(workers: int, groups_per_worker: int, duration: float | None,
             'rate': runs / outcome.compute_s}
 
 
+def _extrapolated_1000_s(study: dict[str, float]) -> float:
+    """Return a study's start-up + finish + 1000 runs at its compute-phase rate, s."""
+    return study['startup_s'] + study['finish_s'] + 1000.0 / study['rate']
+
+
 def run(duration: float | None = None) -> dict[str, Any]:
     """Measure and return the figures listed in the module docstring.
 
@@ -135,14 +140,13 @@ def run(duration: float | None = None) -> dict[str, Any]:
         'study_2_workers_startup_s': round(two['startup_s'], 2),
         'study_2_workers_finish_s': round(two['finish_s'], 2),
         'study_runs_measured': {'1_worker': one['runs'], '2_workers': two['runs']},
-        'extrapolated_1000_runs_2_workers_s': round(fixed + 1000.0 / two['rate'], 1),
+        'extrapolated_1000_runs_2_workers_s': round(_extrapolated_1000_s(two), 1),
         # Load-independent estimate: engine CPU seconds shared by 2 busy cores.
         'extrapolated_1000_runs_2_cores_from_cpu_s': round(
             fixed + timing['warmup_cpu'] + 1000.0 * timing['batch_cpu'] / LANES / 2.0, 1),
         'linear_contact_study_2_workers_realizations_per_s': round(floor['rate'], 3),
         'study_2_workers_vs_linear_contact': round(floor['rate'] / two['rate'], 3),
-        'extrapolated_1000_runs_2_workers_s_linear_contact': round(
-            floor['startup_s'] + floor['finish_s'] + 1000.0 / floor['rate'], 1),
+        'extrapolated_1000_runs_2_workers_s_linear_contact': round(_extrapolated_1000_s(floor), 1),
         'target_1000_runs_s': 120.0,
         'load_average_1min': round(os.getloadavg()[0], 2),
     }
